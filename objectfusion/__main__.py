@@ -1,0 +1,5 @@
+import sys
+
+from objectfusion.cli import main
+
+sys.exit(main())

@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# Set up ObjectFusion in ./.venv on a fresh machine.
+#   bash scripts/setup.sh          the package and its runtime dependencies
+#   bash scripts/setup.sh --test   also what the test suite needs (pytest, evo, nbclient)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+with_test=0
+[ "${1:-}" = "--test" ] && with_test=1
+
+have_lib() { ldconfig -p 2>/dev/null | grep -q "$1"; }
+apt_install() {
+  # Installs Debian packages when we are root with apt; otherwise says exactly what is missing.
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    apt-get update -qq >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "$@" >/dev/null
+  else
+    echo "setup: missing system packages: $* (Debian/Ubuntu: sudo apt-get install $*)" >&2
+    exit 1
+  fi
+}
+
+# open3d's wheel links against libusb-1.0; without it 'import open3d' fails.
+have_lib libusb-1.0.so.0 || apt_install libusb-1.0-0
+
+PY=${PYTHON:-python3}
+[ -x .venv/bin/python ] || "$PY" -m venv .venv
+.venv/bin/python -m pip install -q --upgrade pip
+# torch first, pinned to a release that the project's range admits: on machines that keep a CPU
+# build of it locally this takes that build instead of a multi-gigabyte CUDA download.
+.venv/bin/python -c "import torch" 2>/dev/null || .venv/bin/python -m pip install -q "torch==2.13.0"
+if [ "$with_test" = 1 ]; then
+  .venv/bin/python -m pip install -q -e ".[test]"
+else
+  .venv/bin/python -m pip install -q -e .
+fi
+.venv/bin/python -c "import open3d, torch, onnxruntime" >/dev/null
+echo "setup: ready (.venv)"
