@@ -27,9 +27,370 @@ dataset:
   # Generated sequences: render with the depth noise model.
   noise: true
 
+# The SurfelSLAM front object: render -> track -> fuse -> clean, per frame.
+slam:
+
+  # The surfel map's storage and its active / inactive split.
+  map:
+    # Rows allocated up front (surfels); the map grows geometrically beyond this.
+    initial_capacity: 65536
+    # Capacity multiplier when the map is full (> 1); 1.5 keeps amortised O(1) appends.
+    growth_factor: 1.5
+    # A surfel not updated within this many frames becomes inactive (EF: 200 frames).
+    active_window: 200
+    # Confidence at which a surfel counts as stable (EF: 10; the sum of per-observation weights <=
+    # 1).
+    confidence_threshold: 10.0
+    # An unstable surfel (confidence below the threshold) older than this many frames is removed
+    # (EF removes them after its time window). Frames.
+    unstable_window: 50
+
+  # Measurement preprocessing and ElasticFusion's surfel fusion.
+  fusion:
+    # Depths outside [depth_min, depth_max] are ignored. Metres.
+    depth_min: 0.1
+    # Depths outside [depth_min, depth_max] are ignored. Metres.
+    depth_max: 4.0
+    # Bilateral-filter the depth before computing normals (cv2.bilateralFilter); positions always
+    # come from the raw depth, as in EF.
+    bilateral_filter: true
+    # Bilateral filter window diameter in pixels.
+    bilateral_diameter: 5
+    # Bilateral filter range sigma in metres (depth differences much larger than this do not mix).
+    bilateral_sigma_depth: 0.03
+    # Bilateral filter spatial sigma in pixels.
+    bilateral_sigma_space: 4.5
+    # Neighbours farther than this fraction of the depth are a discontinuity: no normal there.
+    normal_max_rel_jump: 0.05
+    # Initial-confidence fall-off sigma in units of the normalised radial pixel distance (EF:
+    # 0.6).
+    confidence_sigma: 0.6
+    # Surfel radius = sqrt(2) * z / f / |n_z|, capped at this multiple of sqrt(2) * z / f (EF: 2).
+    radius_cap: 2.0
+    # Association: a model surfel matches a measurement when their depths along the ray differ by
+    # less than this. Metres (EF: 0.05 m... scaled with depth here, see assoc_depth_rel).
+    assoc_depth_abs: 0.01
+    # ... plus this fraction of the measured depth (Kinect noise grows with z). Unitless.
+    assoc_depth_rel: 0.02
+    # Association: maximum angle between the measured and the model normal. Degrees (EF: ~28.6).
+    assoc_normal_angle_deg: 30.0
+    # Association search window half-size in pixels of the point-rendered index map (EF searches a
+    # 4x4 window of a 4x super-sampled map, about one pixel). 1 = 3x3 window.
+    assoc_window: 1
+    # Averaging is applied only when the new radius <= (1 + delta) * the surfel's radius (EF:
+    # 0.5).
+    radius_delta: 0.5
+    # Remove unstable surfels that the live depth sees through (in front of the measured surface).
+    free_space_removal: true
+    # A surfel is in free space when it is nearer than the measured depth by more than this
+    # absolute margin (metres) plus free_space_rel times the measured depth.
+    free_space_margin: 0.03
+    # A surfel is in free space when it is nearer than the measured depth by more than this
+    # absolute margin (metres) plus free_space_rel times the measured depth.
+    free_space_rel: 0.02
+    # Create new surfels only at every n-th pixel in each direction (1 = full resolution, as EF).
+    new_surfel_stride: 1
+
+  # How the map is rendered for tracking (the model prediction).
+  render:
+    # Splat each surfel over its projected radius (kernel up to (2*splat_max+1)^2 pixels) so the
+    # prediction has no holes; 0 renders one pixel per surfel.
+    splat_max: 1
+    # In the prediction, surfels below the map's confidence threshold are drawn only where no
+    # stable surfel covers the pixel (EF predicts from stable surfels only; this keeps the first
+    # frames, which have no stable surfel yet, trackable).
+    stable_first: true
+
+  # Every tunable parameter of the frame-to-model tracker.
+  tracking:
+    # Number of pyramid levels (level 0 = full resolution, each next level halves width and
+    # height).
+    pyramid_levels: 3
+    # Gauss-Newton iterations per level, finest level first (ElasticFusion uses 10, 5, 4).
+    iterations: [10, 5, 4]
+    # Finest level that is used: 0 = full resolution; 1 stops at half resolution (4x fewer pixels,
+    # faster).
+    finest_level: 0
+    # Use the photometric (RGB) term in addition to point-to-plane ICP.
+    use_rgb: true
+    # Weight of the (noise-normalised) ICP term relative to the RGB term (ElasticFusion: 10).
+    icp_weight: 10.0
+    # Maximum distance (metres) between an associated live and model point.
+    dist_threshold_m: 0.1
+    # Maximum angle (degrees) between associated live and model normals.
+    normal_threshold_deg: 30.0
+    # Huber threshold in units of the residual's robust standard deviation (1.345 = 95 %
+    # efficiency).
+    huber_k: 1.345
+    # Lower bound (metres) on the ICP residual scale used for normalisation (sensor noise floor).
+    icp_sigma_floor_m: 0.0005
+    # Lower bound (intensity, [0, 1]) on the RGB residual scale used for normalisation.
+    rgb_sigma_floor: 0.004
+    # Photometric residuals larger than this (intensity, [0, 1]) are treated as outliers.
+    rgb_max_residual: 0.3
+    # Live depths outside [depth_min_m, depth_max_m] (metres) are ignored.
+    depth_min_m: 0.1
+    # Live depths outside [depth_min_m, depth_max_m] (metres) are ignored.
+    depth_max_m: 4.0
+    # Initial pose for the next frame: "constant_velocity" (repeat the last motion) or "identity"
+    # (last pose).
+    init: constant_velocity
+    # A frame with fewer valid depth pixels than this (at full resolution) fails with "no depth".
+    min_depth_pixels: 1000
+    # Failure thresholds on the final (finest-level) ICP inliers: absolute count and fraction of
+    # valid live pixels.
+    min_inliers: 500
+    # Failure thresholds on the final (finest-level) ICP inliers: absolute count and fraction of
+    # valid live pixels.
+    min_inlier_ratio: 0.1
+    # Failure thresholds on the motion away from the initial guess (metres, degrees).
+    max_translation_jump_m: 0.3
+    # Failure thresholds on the motion away from the initial guess (metres, degrees).
+    max_rotation_jump_deg: 30.0
+    # Failure threshold on the condition number of the (Jacobi-scaled) 6x6 normal equations.
+    max_condition_number: 100000.0
+    # Stop iterating a level when the update is smaller than this (norm of the se(3) vector, m /
+    # rad).
+    convergence_eps: 1.0e-06
+    # Torch intra-op threads to use (process-wide setting, applied at construction); 0 = leave as
+    # is.
+    num_threads: 0
+  # Where poses come from: "tracking" (frame-to-model ICP + RGB) or "ground_truth" (fuse with
+  # frame.gt_pose, e.g. mapping with motion-capture poses; frames without gt_pose fail).
+  pose_source: tracking
+  # The first frame's pose: "identity" or "ground_truth" (frame.gt_pose when present).
+  initial_pose: identity
+  # Torch device of the map and the per-frame tensors: "cpu" or "cuda" (when available).
+  device: cpu
+  # Remove unstable / free-space surfels every this many frames (1 = every frame).
+  clean_every: 1
+
+# Which detector runs, how often, and which classes may leave the detection stage.
+detection:
+  # detector name for detection.create: nanodet | ssd | torchvision | replay:FILE | simulated
+  detector: nanodet
+  # run the detector on every n-th frame (frame_index % every_n == 0); 1 = every frame
+  every_n: 4
+  # run the detector on a worker thread (the SLAM loop never waits; busy -> frame skipped)
+  asynchronous: false
+  # minimum detection score kept, 0..1 (None = the detector's own default)
+  score_threshold: null
+  # IoU above which same-class boxes are suppressed by NMS, 0..1 (None = detector default)
+  nms_iou: null
+  # classes (COCO-80 names) allowed to leave the scheduler; empty = all classes
+  allow: []
+  # classes (COCO-80 names) removed from every result (scene context: known to be absent)
+  deny: []
+  # path of an ONNX model / weights / replay file overriding the bundled default ("" or None =
+  # default)
+  model_path: null
+  # onnxruntime execution device: auto (CUDA when available, else CPU) | cpu | cuda
+  device: auto
+  # seed of the simulated detector's noise
+  seed: 0
+
+  # Noise model of the simulated detector (ground-truth boxes -> realistic CNN-like output).
+  simulated:
+    # probability of missing a fully visible, large box (before visibility/size terms), 0..1
+    miss_base: 0.04
+    # extra miss probability at visibility 0 (scaled by 1 - visibility), 0..1
+    miss_occlusion: 0.5
+    # boxes with sqrt(area) below this (pixels) get an extra miss probability
+    small_box_px: 32.0
+    # extra miss probability of a box of zero size (falls linearly to 0 at small_box_px), 0..1
+    miss_small: 0.5
+    # extra miss probability of a box cut by the image border ("truncated" in boxes.jsonl), 0..1
+    miss_truncated: 0.1
+    # boxes with visibility below this are never detected, 0..1
+    min_visibility: 0.1
+    # std-dev of the box-centre jitter, as a fraction of box width / height
+    jitter_center: 0.04
+    # std-dev of the log box-size jitter (0.05 = about 5 % size noise)
+    jitter_size: 0.05
+    # probability that a detected box is relabelled with a similar class, 0..1
+    confusion_prob: 0.05
+    # mean number of random false-positive boxes per frame (Poisson)
+    false_positives_per_frame: 0.6
+    # probability that a detected true box also yields a shifted duplicate, 0..1
+    duplicate_prob: 0.15
+    # offset of a duplicate, as a fraction of box size (uniform in [0.5, 1] x this, random sign)
+    duplicate_offset: 0.35
+    # mean / std-dev of true-positive scores (clipped to [0, 1]); lower for occluded boxes
+    tp_score_mean: 0.85
+    # mean / std-dev of true-positive scores (clipped to [0, 1]); lower for occluded boxes
+    tp_score_std: 0.08
+    # mean / std-dev of false-positive scores (random boxes, relabelled and duplicate boxes)
+    fp_score_mean: 0.5
+    # mean / std-dev of false-positive scores (random boxes, relabelled and duplicate boxes)
+    fp_score_std: 0.12
+    # random false-positive box side length range, as a fraction of the image's shorter side
+    fp_min_size: 0.05
+    # random false-positive box side length range, as a fraction of the image's shorter side
+    fp_max_size: 0.4
+
+# TargetMapConfig(iou_threshold: 'float' = 0.5, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 1, max_unconfirmed_frames: 'int' = 2, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8)
+targets:
+  # IoU (eq. 7) a same-label pair must exceed to be rewarded in MIX. The paper gives none; chosen
+  # by the sweep in bench/bench_targets.py on the four synthetic presets.
+  iou_threshold: 0.5
+  # theta_conf of eq. 8: factor raising the mean score of a rewarded pair (capped at 1). Paper:
+  # 1.06.
+  theta_conf: 1.06
+  # theta_pun of eq. 9: factor decaying the score of an unmatched box. Paper: 0.94.
+  theta_pun: 0.94
+  # Boxes whose score falls below this are dropped from the maps (Algorithm 1 step 2), score
+  # units.
+  removal_threshold: 0.3
+  # A global target in view is reported as a fused detection of the frame when its score is >=
+  # this.
+  output_score_threshold: 0.5
+  # A target is reported only after it has been matched (rewarded) at least this many times; 0
+  # reports a target from its first detection.
+  min_confirmations: 1
+  # A target is reported only while a CNN box has confirmed it within the last this-many processed
+  # frames before the current one (0: only when confirmed in this frame; -1: no limit). Bridges
+  # detector misses without letting a stale prediction (a target that moved) linger.
+  max_unconfirmed_frames: 2
+  # Half-size (pixels) of the square patch whose mean valid depth back-projects a box centre
+  # (§3.4).
+  depth_patch_radius_px: 3
+  # The patch is widened (radius doubled) up to this half-size (pixels) when it holds no valid
+  # depth.
+  max_depth_patch_radius_px: 16
+  # A predicted / projected box counts as in view when at least this fraction of its area is
+  # inside the image; less and the target is kept out of view (Map_tmp).
+  min_visible_fraction: 0.3
+  # A box within this many pixels of the image border counts as cut by it: its centre and size are
+  # not used to re-anchor the target in 3D (the object extends beyond the image).
+  border_margin_px: 2.0
+  # Targets closer than this to the camera plane (metres) count as behind the camera.
+  min_depth_m: 0.1
+  # A projected target whose centre is hidden by measured depth more than this many metres in
+  # front of it counts as occluded: it is kept (Map_tmp) but neither punished nor reported. <= 0
+  # disables.
+  occlusion_margin_m: 0.15
+  # A predicted target whose centre is seen through -- measured depth more than this many metres
+  # behind it -- is absent from where it should be (it moved, or the prediction is off): it is
+  # punished if no CNN box confirms it and is not reported. <= 0 disables.
+  free_space_margin_m: 0.3
+  # Running average of a target's world centre: the newest observation gets weight at least 1 /
+  # (this + 1), so a target that moves is followed (observation count is capped here).
+  center_max_weight: 8
+
+# Per-surfel label fusion (eq. 16-18) and the per-box surfel selection (Algorithm 3).
+labelling:
+  # eq. 18: lambda grows by (1 + theta) on a label match and shrinks by (1 - theta) on a mismatch.
+  # The paper's value is 0.96. Unitless, [0, 1).
+  theta_lambda: 0.96
+  # lambda is clamped to [lambda_min, lambda_max] so one long run cannot freeze a surfel (1 / (1 -
+  # 0.96) = 25). Unitless.
+  lambda_min: 0.04
+  # lambda is clamped to [lambda_min, lambda_max] so one long run cannot freeze a surfel (1 / (1 -
+  # 0.96) = 25). Unitless.
+  lambda_max: 25.0
+  # Which label's probability eq. 17 scales by lambda: "new" = the label this frame reports (a
+  # mismatch damps contradicting evidence: hysteresis), "old" = the surfel's label before the
+  # update (a mismatch weakens the history label). See label_fusion.apply_lambda.
+  lambda_target: new
+  # Likelihood of the background label for surfels inside a box but outside the object (the
+  # remaining mass is spread evenly over the 80 classes). Unitless, (0, 1).
+  background_evidence: 0.7
+  # The box's class likelihood is its detector score, clipped to [score_min, score_max]; the rest
+  # is spread evenly over the other labels (background included). Unitless.
+  score_min: 0.3
+  # The box's class likelihood is its detector score, clipped to [score_min, score_max]; the rest
+  # is spread evenly over the other labels (background included). Unitless.
+  score_max: 0.95
+  # Explicit (label, probability) pairs kept per surfel (the rest of the mass is uniform over the
+  # other labels). 4 -> 4 uint8 ids + 4 float16 probabilities. Count, 1..81.
+  top_k: 4
+  # No label's probability falls below this: keeps every surfel able to change its mind.
+  probability_floor: 1.0e-05
+  # Box sample grid: at most this many samples per box go through RANSAC and clustering; the other
+  # pixels of the box inherit the decision of their grid sample. Count.
+  max_samples_per_box: 600
+  # A pixel inherits its grid sample's decision only when its surfel lies within this multiple of
+  # the cluster radius of the sample's surfel; otherwise it is left unlabelled. Unitless.
+  inherit_radius_factor: 1.5
+  # Boxes are shrunk by this many pixels on each side before use (detector boxes are loose).
+  box_shrink_px: 0.0
+  # Seed of the labeller's random generator (RANSAC samples).
+  seed: 0
+
+  # The paper's modified RANSAC: 3-point plane samples seeded at the box border.
+  ransac:
+    # Plane hypotheses evaluated (all at once, vectorised). Count.
+    iterations: 48
+    # A point closer than this to a plane is its inlier. Metres.
+    distance_threshold_m: 0.012
+    # Width of the border band, as a fraction of the box's shorter side: points whose pixel lies
+    # within this band of the box edge seed the 3-point samples. Unitless.
+    border_band_fraction: 0.15
+    # ... but at least this many pixels wide. Pixels.
+    border_band_min_px: 3.0
+    # The best plane is removed only if its inliers are at least this fraction of the points in
+    # the box (otherwise there is no dominant plane and nothing is removed). Unitless, [0, 1].
+    min_inlier_fraction: 0.1
+    # Rank hypotheses by their inliers among the border-band points (then among all points); False
+    # ranks by all points only (the plain "most inliers" rule).
+    score_on_border: true
+    # Refit the winning plane by least squares (SVD) on its inliers, then recount inliers.
+    refine: true
+    # Fewer points than this in the box: no plane search. Count.
+    min_points: 12
+
+  # Algorithm 4: Euclidean clustering with a Kd-tree, keep the largest cluster.
+  cluster:
+    # Two points closer than this are neighbours (same cluster). Metres. The labeller raises it to
+    # ``spacing_factor`` x the measured spacing of its sample grid when that is larger.
+    radius_m: 0.02
+    # Effective radius >= this multiple of the 3D spacing between adjacent grid samples, taken at
+    # the quantile ``spacing_quantile`` of the horizontal and vertical neighbour distances.
+    spacing_factor: 1.5
+    # Effective radius >= this multiple of the 3D spacing between adjacent grid samples, taken at
+    # the quantile ``spacing_quantile`` of the horizontal and vertical neighbour distances.
+    spacing_quantile: 0.75
+    # A largest cluster smaller than this is no object: the box labels nothing. Count (samples).
+    min_cluster_size: 8
+    # Which cluster is the object: "largest" (the paper's Algorithm 4) or "box_fit" (most points x
+    # squared IoU of the cluster's pixel rectangle with the box: an intruding neighbour that
+    # covers only part of the box loses to the object that spans it). See
+    # clustering.box_fit_cluster_mask.
+    selection: box_fit
+    # Also join 4-neighbours of the labeller's sample grid whose surfels are closer than this
+    # (surfaces at a grazing angle are sampled sparsely in 3D but densely in the image). Metres; 0
+    # disables (pure Kd-tree radius clustering).
+    grid_edge_max_m: 0.08
+    # Kd-tree used for the radius queries: "scipy" (cKDTree.query_pairs + connected components,
+    # fastest here) or "open3d" (PointCloud.cluster_dbscan with min_points=1, the same clusters).
+    backend: scipy
+
+# Class / instance masks by reprojection of the labelled map (global or active render).
+segmentation:
+  # A surfel whose most probable label has probability below this counts as background /
+  # unlabelled in the masks. Unitless, [0, 1].
+  min_probability: 0.5
+  # A surfel whose lambda is below this counts as unlabelled (its label keeps contradicting).
+  min_lambda: 0.0
+
+# OpenCV GrabCut inside each box (GC_INIT_WITH_RECT), one box at a time on a crop.
+grabcut:
+  # GrabCut iterations per box (EM rounds of its colour GMMs + graph cut). Count.
+  iterations: 3
+  # Background context around the box in the crop, as a fraction of the box's longer side.
+  # Unitless.
+  margin_fraction: 0.15
+  # ... but at least this many pixels. Pixels.
+  margin_min_px: 8
+  # Crops with a longer side above this are downscaled before GrabCut (speed); the mask is scaled
+  # back with nearest-neighbour. Pixels; 0 = never downscale.
+  max_crop_side_px: 160
+  # Boxes narrower or shorter than this are skipped. Pixels.
+  min_box_px: 4
+
 # What a run writes besides the trajectory, map, summary and config.
 output:
-  # Save the surfel map file at the end of the run.
+  # Save the surfel map file (map.surfels) at the end of the run.
   save_map: true
   # Show a progress bar on the terminal.
   progress: true

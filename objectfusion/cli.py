@@ -49,6 +49,78 @@ def _cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _load_config(args: argparse.Namespace):
+    from objectfusion.config import load_run_config
+
+    overrides = list(args.set or [])
+    if getattr(args, "detector", None):
+        overrides.append(f"detection.detector={args.detector}")
+    if getattr(args, "frames", None) is not None:
+        overrides.append(f"dataset.max_frames={args.frames}")
+    if getattr(args, "intrinsics", None):
+        overrides.append(f"dataset.intrinsics={args.intrinsics}")
+    if getattr(args, "quiet", False):
+        overrides.append("output.progress=false")
+    return load_run_config(args.config or [], overrides)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from objectfusion.run import run
+
+    config = _load_config(args)
+    on_frame = None
+    if args.view:
+        from objectfusion.viewer import LiveView
+
+        live = LiveView(host=args.host, port=args.port)
+        on_frame = live.on_frame
+    result = run(args.dataset, args.out, config, on_frame=on_frame)
+    s = result.summary
+    print(f"{s['frames']} frames in {s['seconds']:.1f} s ({s['fps']:.1f} frames/s), "
+          f"{s['tracking_failures']} tracking failures, {s['surfels']} surfels -> {args.out}")
+    return 0
+
+
+def _cmd_eval_ate(args: argparse.Namespace) -> int:
+    from surfels.evaluation import evaluate_trajectories
+
+    try:
+        metrics = evaluate_trajectories(args.est, args.gt)
+    except (OSError, ValueError) as exc:
+        raise DatasetError(str(exc)) from None
+    if args.json:
+        print(json.dumps(metrics, indent=2))
+    else:
+        print(f"ATE RMSE {metrics['ate_rmse_m']:.4f} m  RPE {metrics['rpe_trans_rmse_m']:.4f} m / "
+              f"{metrics['rpe_rot_rmse_deg']:.3f} deg  ({metrics['pairs']} pose pairs)")
+    return 0
+
+
+def _cmd_eval_run(args: argparse.Namespace) -> int:
+    from objectfusion.evaluation import dumps, evaluate_run, format_report
+
+    metrics = evaluate_run(args.dir, args.gt, grabcut=not args.no_grabcut)
+    print(dumps(metrics) if args.json else format_report(metrics))
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from objectfusion.demo import run_demo
+
+    metrics = run_demo(Path(args.out), frames=args.frames, seed=args.seed, quiet=args.json)
+    if args.json:
+        from objectfusion.evaluation import dumps
+
+        print(dumps(metrics))
+    return 0
+
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", action="append", metavar="FILE", help="YAML config file (repeatable; later wins)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override one config key with a dotted path, e.g. slam.tracking.icp_weight=10 (repeatable)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="objectfusion",
@@ -74,6 +146,50 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--intrinsics", default=None, help="JSON intrinsics file overriding the dataset's")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=_cmd_info)
+
+    p = sub.add_parser("run", help="run SLAM, detection, target fusion and labelling on a dataset",
+                       description="Track and map a dataset, detect and fuse objects, label the map, and write "
+                                   "trajectory.txt, map.surfels, summary.json, config.yaml, detections.jsonl, "
+                                   "objects.json and segmentation/ to the output folder.")
+    p.add_argument("dataset", help="dataset folder or synthetic:NAME")
+    p.add_argument("--out", required=True, help="output folder")
+    _add_run_options(p)
+    p.add_argument("--detector", default=None,
+                   help="nanodet (default), ssd, torchvision, replay:FILE, simulated (folders written by synth), none")
+    p.add_argument("--frames", type=int, default=None, help="process at most N frames")
+    p.add_argument("--intrinsics", default=None, help="JSON intrinsics file overriding the dataset's")
+    p.add_argument("--view", action="store_true", help="show the map growing in the web viewer")
+    p.add_argument("--host", default="127.0.0.1", help="viewer address with --view (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8080, help="viewer port with --view (default 8080)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("eval", help="evaluate trajectories and runs against ground truth")
+    esub = p.add_subparsers(dest="eval_command", required=True, metavar="WHAT")
+    q = esub.add_parser("ate", help="ATE and RPE of a TUM trajectory against another",
+                        description="ATE RMSE after SE(3) Umeyama alignment on time-associated poses (20 ms), "
+                                    "and RPE over consecutive poses, as the TUM benchmark defines them.")
+    q.add_argument("est", help="estimated trajectory (TUM format)")
+    q.add_argument("gt", help="ground-truth trajectory (TUM format)")
+    q.add_argument("--json", action="store_true", help="print JSON (ate_rmse_m, rpe_trans_rmse_m, rpe_rot_rmse_deg, pairs)")
+    q.set_defaults(func=_cmd_eval_ate)
+    q = esub.add_parser("run", help="tracking, detection and segmentation metrics of a run folder",
+                        description="ATE, detection precision/recall/F at IoU 0.7 (raw and fused) and segmentation "
+                                    "metrics (global, active, GrabCut baseline) of a run against the ground truth.")
+    q.add_argument("dir", help="run folder written by objectfusion run")
+    q.add_argument("--gt", required=True, help="dataset with ground truth (a folder written by synth, or synthetic:NAME)")
+    q.add_argument("--json", action="store_true", help="print JSON")
+    q.add_argument("--no-grabcut", action="store_true", help="skip the GrabCut baseline (slow)")
+    q.set_defaults(func=_cmd_eval_run)
+
+    p = sub.add_parser("demo", help="the whole pipeline on the embedded synthetic scene, with metrics",
+                       description="Generate the default synthetic scene (multi-object preset), run the pipeline with "
+                                   "the simulated detector, and print tracking, detection and segmentation metrics.")
+    p.add_argument("--out", default="objectfusion_demo", help="output folder (default ./objectfusion_demo)")
+    p.add_argument("--frames", type=int, default=300, help="frames to generate (default 300)")
+    p.add_argument("--seed", type=int, default=0, help="scene seed (default 0)")
+    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    p.set_defaults(func=_cmd_demo)
     return parser
 
 

@@ -9,17 +9,22 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
+
+from detection.config import DetectionConfig
+from surfels.config import SLAMConfig
 
 from objectfusion import configuration
+from objectfusion.baselines.config import GrabCutConfig
 from objectfusion.datasets.base import DatasetConfig
+from objectfusion.labelling.config import LabellingConfig, SegmentationConfig
+from objectfusion.targets.config import TargetMapConfig
 
 
 @dataclass
 class OutputConfig:
     """What a run writes besides the trajectory, map, summary and config."""
 
-    # Save the surfel map file at the end of the run.
+    # Save the surfel map file (map.surfels) at the end of the run.
     save_map: bool = True
     # Show a progress bar on the terminal.
     progress: bool = True
@@ -30,6 +35,12 @@ class RunConfig:
     """Everything ``objectfusion run`` needs, one section per stage."""
 
     dataset: DatasetConfig = field(default_factory=DatasetConfig)
+    slam: SLAMConfig = field(default_factory=SLAMConfig)
+    detection: DetectionConfig = field(default_factory=DetectionConfig)
+    targets: TargetMapConfig = field(default_factory=TargetMapConfig)
+    labelling: LabellingConfig = field(default_factory=LabellingConfig)
+    segmentation: SegmentationConfig = field(default_factory=SegmentationConfig)
+    grabcut: GrabCutConfig = field(default_factory=GrabCutConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
 
 
@@ -38,7 +49,6 @@ def load_run_config(files: list[str | Path] = (), overrides: list[str] = ()) -> 
     return configuration.load(RunConfig, list(files), list(overrides))
 
 
-def config_path(name: str) -> Optional[Path]:
-    """Path of a preset shipped in the repository's configs/ folder (e.g. 'tum'), if present."""
-    p = Path(__file__).resolve().parents[1] / "configs" / f"{name}.yaml"
-    return p if p.is_file() else None
+def slam_config(config: RunConfig) -> SLAMConfig:
+    """The SLAM engine's configuration within a run configuration."""
+    return config.slam

@@ -29,6 +29,7 @@ def field_comments(cls: type) -> dict[str, str]:
     tree = ast.parse(source)
     out: dict[str, str] = {}
     body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
+    previous: tuple[str, int] | None = None  # (name, last line) of the field just above
     for node in body:
         if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
             k = node.lineno - 2
@@ -38,6 +39,12 @@ def field_comments(cls: type) -> dict[str, str]:
                 k -= 1
             if block:
                 out[node.target.id] = " ".join(block)
+            elif previous is not None and previous[1] == node.lineno - 1 and previous[0] in out:
+                # A field written right under another shares its comment (e.g. "mean / std-dev").
+                out[node.target.id] = out[previous[0]]
+            previous = (node.target.id, node.end_lineno or node.lineno)
+        else:
+            previous = None
     return out
 
 

@@ -1,0 +1,3 @@
+# Scenes written by `objectfusion synth`: the simulated detector reads their ground-truth boxes.
+detection:
+  detector: simulated

@@ -1,0 +1,366 @@
+"""Algorithm 3 of the paper: which surfels a box labels, and the per-frame label update.
+
+For each fused box of the frame (Map_slam): take the surfels of the current view that project into
+the box (read off the rendered index map), remove the dominant plane with the border-seeded RANSAC
+(``plane_ransac``), keep the largest Euclidean cluster (``clustering``, Algorithm 4) as the object;
+its surfels get the box's class evidence and target id, the other surfels of the box get background
+evidence (eq. 16-18 in ``label_fusion``).
+
+Speed: RANSAC and clustering run on a regular sample grid over the box (at most
+``max_samples_per_box`` samples); every other pixel of the box inherits the decision of the grid
+sample of its cell when its surfel lies within ``inherit_radius_factor`` x the cluster radius of
+that sample's surfel (otherwise it is left alone this frame). All steps are vectorised over pixels
+and surfels; the only Python loop is over the boxes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from objectfusion.labelling.clustering import box_fit_cluster_mask, largest_cluster_mask
+from objectfusion.labelling.config import LabellingConfig
+from objectfusion.labelling.label_fusion import BACKGROUND, NUM_CLASSES, LabelState, fuse_observations
+from objectfusion.labelling.plane_ransac import PlaneFit, fit_plane_border_seeded
+
+
+@dataclass(frozen=True)
+class LabelBox:
+    """A fused box of the current frame: pixels (x0, y0, x1, y1), COCO class id, score in [0, 1],
+    target (instance) id > 0."""
+
+    x0: float
+    y0: float
+    x1: float
+    y1: float
+    class_id: int
+    score: float
+    target_id: int
+
+    @property
+    def xyxy(self) -> tuple[float, float, float, float]:
+        return (self.x0, self.y0, self.x1, self.y1)
+
+
+def as_label_box(box: Any) -> LabelBox:
+    """Adapter (the one place that knows other records' field names): a LabelBox, or any record
+    with ``xyxy`` (or x_left/y_top/width/height), ``class_id``, ``score`` and ``target_id`` (an
+    attribute, or ``extras["target_id"]`` as on a ``detection.types.Detection``)."""
+    if isinstance(box, LabelBox):
+        return box
+    if hasattr(box, "xyxy"):
+        x0, y0, x1, y1 = box.xyxy
+    elif hasattr(box, "x_left"):
+        x0, y0, x1, y1 = box.x_left, box.y_top, box.x_left + box.width, box.y_top + box.height
+    else:
+        raise TypeError(f"as_label_box: {type(box).__name__} has neither xyxy nor x_left/y_top/width/height")
+    tid = getattr(box, "target_id", None)
+    if tid is None:
+        tid = getattr(box, "extras", {}).get("target_id")
+    if tid is None:
+        raise TypeError(f"as_label_box: {type(box).__name__} carries no target_id (attribute or extras['target_id'])")
+    cid = int(box.class_id)
+    if not 0 <= cid < NUM_CLASSES:
+        raise ValueError(f"as_label_box: class_id {cid} outside 0..{NUM_CLASSES - 1}")
+    return LabelBox(float(x0), float(y0), float(x1), float(y1), cid, float(box.score), int(tid))
+
+
+def _band_px(box_xyxy, cfg: LabellingConfig) -> float:
+    x0, y0, x1, y1 = box_xyxy
+    return max(cfg.ransac.border_band_min_px, cfg.ransac.border_band_fraction * min(x1 - x0, y1 - y0))
+
+
+def _inside(uv: np.ndarray, box_xyxy) -> np.ndarray:
+    x0, y0, x1, y1 = box_xyxy
+    return (uv[:, 0] >= x0) & (uv[:, 0] < x1) & (uv[:, 1] >= y0) & (uv[:, 1] < y1)
+
+
+def segment_box_points(points: np.ndarray, pixel_uv: np.ndarray, box_xyxy, cfg: LabellingConfig,
+                       rng: np.random.Generator, radius_m: float | None = None) -> np.ndarray:
+    """Object mask over N points for one box: the points whose pixel is in the box, minus the
+    dominant plane (border-seeded RANSAC, seeded by the points in the ring just outside the box
+    when the caller passes them), largest Euclidean cluster kept. (N,) bool, False outside the box.
+
+    points: (N, 3) metres; pixel_uv: (N, 2) pixel (u, v); box_xyxy: (x0, y0, x1, y1) pixels;
+    radius_m: cluster radius (default ``cfg.cluster.radius_m``).
+    """
+    points = np.asarray(points, dtype=np.float64)
+    pixel_uv = np.asarray(pixel_uv, dtype=np.float64)
+    band = _band_px(box_xyxy, cfg)
+    x0, y0, x1, y1 = box_xyxy
+    sel = np.flatnonzero(_inside(pixel_uv, (x0 - band, y0 - band, x1 + band, y1 + band)))
+    out = np.zeros(len(points), dtype=bool)
+    keep, _ = _object_among(points[sel], pixel_uv[sel], box_xyxy, cfg, rng, radius_m or cfg.cluster.radius_m)
+    out[sel[keep]] = True
+    return out
+
+
+def _object_among(points, uv, box_xyxy, cfg: LabellingConfig, rng, radius, grid_edges=None,
+                  ) -> tuple[np.ndarray, PlaneFit | None]:
+    """(mask of object points, removed plane or None) among points of the box and its ring;
+    grid_edges: optional (E, 2) pairs of point indices also joined when clustering."""
+    plane = fit_plane_border_seeded(points, uv, box_xyxy, cfg.ransac, rng)
+    cc = cfg.cluster
+    # "largest" clusters the box's own points (the paper); "box_fit" also the ring around the box,
+    # to see which clusters continue outside it (intruders) and which stay inside (the object).
+    cand = _inside(uv, box_xyxy) if cc.selection == "largest" else np.ones(len(points), dtype=bool)
+    if plane is not None:
+        cand &= ~plane.inliers
+    rest = np.flatnonzero(cand)
+    mask = np.zeros(len(points), dtype=bool)
+    if len(rest):
+        edges = None
+        if grid_edges is not None and len(grid_edges):
+            remap = np.full(len(points), -1, dtype=np.int64)
+            remap[rest] = np.arange(len(rest))
+            e = remap[grid_edges]
+            edges = e[(e >= 0).all(axis=1)]
+        if cc.selection == "largest":
+            keep = largest_cluster_mask(points[rest], radius, cc.min_cluster_size, cc.backend, edges)
+        elif cc.selection == "box_fit":
+            keep = box_fit_cluster_mask(points[rest], uv[rest], box_xyxy, radius, cc.min_cluster_size, cc.backend, edges)
+        else:
+            raise ValueError(f"ClusterConfig.selection: expected 'largest' or 'box_fit', got {cc.selection!r}")
+        mask[rest[keep]] = True
+    return mask, plane
+
+
+@dataclass
+class BoxSelection:
+    """Surfels of one box: ``object_rows`` get class evidence, ``background_rows`` background
+    evidence ((M,) int64 unique surfel rows each, disjoint); ``plane`` the removed plane or None."""
+
+    object_rows: np.ndarray
+    background_rows: np.ndarray
+    plane: PlaneFit | None
+
+
+def select_box_surfels(index: np.ndarray, vertex: np.ndarray, box_xyxy, cfg: LabellingConfig,
+                       rng: np.random.Generator, unique: bool = True) -> BoxSelection:
+    """Algorithm 3 for one box on a render: index HxW int64 surfel ids (-1 none), vertex HxWx3
+    world metres, box (x0, y0, x1, y1) pixels (clipped to the image). The ring of the RANSAC
+    border band around the box is read too (seeds only; it is never labelled).
+
+    unique=False skips the de-duplication (rows then repeat once per pixel of a surfel, and a
+    surfel may be in both lists): the caller resolves them, as ``SemanticLabeller.update`` does
+    for all boxes at once."""
+    h_img, w_img = index.shape
+    x0, y0, x1, y1 = box_xyxy
+    sh = cfg.box_shrink_px
+    x0, y0, x1, y1 = x0 + sh, y0 + sh, x1 - sh, y1 - sh
+    empty = BoxSelection(np.zeros(0, np.int64), np.zeros(0, np.int64), None)
+    c0, r0 = max(0, int(math.floor(x0))), max(0, int(math.floor(y0)))
+    c1, r1 = min(w_img, int(math.ceil(x1))), min(h_img, int(math.ceil(y1)))
+    if c1 - c0 < 2 or r1 - r0 < 2:
+        return empty
+    band = _band_px((x0, y0, x1, y1), cfg)
+    # Region read: the box plus the seeding ring, clipped to the image.
+    e0, f0 = max(0, int(math.floor(x0 - band))), max(0, int(math.floor(y0 - band)))
+    e1, f1 = min(w_img, int(math.ceil(x1 + band))), min(h_img, int(math.ceil(y1 + band)))
+    s = max(1, math.ceil(math.sqrt((r1 - r0) * (c1 - c0) / max(1, cfg.max_samples_per_box))))
+    o = s // 2
+    g_idx = index[f0 + o:f1:s, e0 + o:e1:s]
+    g_ver = vertex[f0 + o:f1:s, e0 + o:e1:s].astype(np.float64)
+    gh, gw = g_idx.shape
+    g_u = (e0 + o + np.arange(gw) * s).astype(np.float64)
+    g_v = (f0 + o + np.arange(gh) * s).astype(np.float64)
+    g_valid = g_idx >= 0
+    g_in = ((g_v >= y0) & (g_v < y1))[:, None] & ((g_u >= x0) & (g_u < x1))[None, :]
+    if (g_valid & g_in).sum() < max(3, cfg.cluster.min_cluster_size):
+        return empty
+
+    # Cluster radius: at least spacing_factor x the typical 3D spacing of adjacent grid samples
+    # (horizontal and vertical neighbours; a high quantile so that faces seen at a grazing angle,
+    # whose samples lie far apart along one image direction, still hold together).
+    ok = g_valid & g_in
+    dists = []
+    for axis in (0, 1):
+        a = [slice(None)] * 2
+        b = [slice(None)] * 2
+        a[axis], b[axis] = slice(1, None), slice(None, -1)
+        pair = ok[tuple(a)] & ok[tuple(b)]
+        dists.append(np.linalg.norm(g_ver[tuple(a)] - g_ver[tuple(b)], axis=-1)[pair])
+    spacing = np.concatenate(dists)
+    radius = cfg.cluster.radius_m
+    if spacing.size:
+        kth = min(len(spacing) - 1, int(cfg.cluster.spacing_quantile * (len(spacing) - 1)))
+        radius = max(radius, cfg.cluster.spacing_factor * float(np.partition(spacing, kth)[kth]))
+
+    gi, gj = np.nonzero(g_valid)
+    pts = g_ver[gi, gj]
+    uv = np.stack([g_u[gj], g_v[gi]], axis=1)
+    grid_edges = None
+    if cfg.cluster.grid_edge_max_m > 0:
+        # Image-grid neighbours (right and down) closer than grid_edge_max_m in 3D.
+        num = np.full((gh, gw), -1, dtype=np.int64)
+        num[gi, gj] = np.arange(len(gi))
+        e = [np.stack([num[:, :-1].ravel(), num[:, 1:].ravel()], 1), np.stack([num[:-1].ravel(), num[1:].ravel()], 1)]
+        e = np.concatenate(e)
+        e = e[(e >= 0).all(axis=1)]
+        grid_edges = e[np.linalg.norm(pts[e[:, 0]] - pts[e[:, 1]], axis=1) <= cfg.cluster.grid_edge_max_m]
+    obj, plane = _object_among(pts, uv, (x0, y0, x1, y1), cfg, rng, radius, grid_edges)
+    g_obj = np.zeros((gh, gw), dtype=bool)
+    g_obj[gi[obj], gj[obj]] = True
+
+    # Every pixel of the box inherits the decision of its cell's grid sample when close to it.
+    idx = index[r0:r1, c0:c1]
+    ver = vertex[r0:r1, c0:c1]
+    h, w = idx.shape
+    cell_i = np.clip((np.arange(r0, r1) - f0) // s, 0, gh - 1)
+    cell_j = np.clip((np.arange(c0, c1) - e0) // s, 0, gw - 1)
+    samp_ver = g_ver[cell_i[:, None], cell_j[None, :]]
+    samp_ok = g_valid[cell_i[:, None], cell_j[None, :]]
+    samp_obj = g_obj[cell_i[:, None], cell_j[None, :]]
+    valid = idx >= 0
+    close = samp_ok & (np.linalg.norm(ver - samp_ver, axis=-1) <= cfg.inherit_radius_factor * radius)
+    on_plane = np.zeros_like(valid) if plane is None else (plane.distance(ver.reshape(-1, 3)).reshape(h, w)
+                                                            <= cfg.ransac.distance_threshold_m)
+    is_obj = valid & close & samp_obj & ~on_plane
+    is_bg = valid & ~is_obj & (on_plane | (close & ~samp_obj))
+    if not unique:
+        return BoxSelection(idx[is_obj], idx[is_bg], plane)
+    object_rows = np.unique(idx[is_obj])
+    background_rows = np.setdiff1d(np.unique(idx[is_bg]), object_rows, assume_unique=True)
+    return BoxSelection(object_rows, background_rows, plane)
+
+
+@dataclass
+class TargetGeometry:
+    """3D extent of one target from its labelled surfels (world frame, metres).
+
+    center_w: (3,) centroid; aabb_min / aabb_max: (3,) axis-aligned box; extent: (3,) aabb size;
+    obb_center: (3,), obb_rotation: (3, 3) columns = box axes, obb_extent: (3,) side lengths of the
+    PCA-oriented box; n_surfels: surfels counted.
+    """
+
+    target_id: int
+    class_id: int
+    center_w: np.ndarray
+    aabb_min: np.ndarray
+    aabb_max: np.ndarray
+    extent: np.ndarray
+    obb_center: np.ndarray
+    obb_rotation: np.ndarray
+    obb_extent: np.ndarray
+    n_surfels: int
+
+
+def target_geometries(positions: torch.Tensor, target_of: torch.Tensor, class_of: dict[int, int] | None = None,
+                      ) -> list[TargetGeometry]:
+    """Geometry per target from surfel positions (N, 3) and their target id (N,) (0 = none),
+    vectorised over surfels (segment reductions; a loop over the few targets for the 3x3 eigen
+    problems). ``class_of`` maps target id -> class id (-1 when absent)."""
+    keep = target_of > 0
+    if not bool(keep.any()):
+        return []
+    pos = positions[keep].double()
+    tids, inv = torch.unique(target_of[keep].long(), return_inverse=True)
+    t = len(tids)
+    cnt = torch.bincount(inv, minlength=t).double()
+    mean = torch.zeros(t, 3, dtype=torch.float64).index_add_(0, inv, pos) / cnt[:, None]
+    lo = torch.full((t, 3), math.inf, dtype=torch.float64).scatter_reduce(0, inv[:, None].expand(-1, 3), pos, "amin")
+    hi = torch.full((t, 3), -math.inf, dtype=torch.float64).scatter_reduce(0, inv[:, None].expand(-1, 3), pos, "amax")
+    centred = pos - mean[inv]
+    cov = torch.zeros(t, 3, 3, dtype=torch.float64).index_add_(0, inv, centred[:, :, None] * centred[:, None, :])
+    _, axes = torch.linalg.eigh(cov / cnt[:, None, None])  # (T, 3, 3), columns = axes
+    proj = torch.einsum("nj,njk->nk", centred, axes[inv])
+    plo = torch.full((t, 3), math.inf, dtype=torch.float64).scatter_reduce(0, inv[:, None].expand(-1, 3), proj, "amin")
+    phi = torch.full((t, 3), -math.inf, dtype=torch.float64).scatter_reduce(0, inv[:, None].expand(-1, 3), proj, "amax")
+    obb_c = mean + torch.einsum("tjk,tk->tj", axes, (plo + phi) / 2)
+    out = []
+    for i, tid in enumerate(tids.tolist()):
+        out.append(TargetGeometry(
+            target_id=int(tid), class_id=int((class_of or {}).get(int(tid), -1)), center_w=mean[i].numpy(),
+            aabb_min=lo[i].numpy(), aabb_max=hi[i].numpy(), extent=(hi[i] - lo[i]).numpy(),
+            obb_center=obb_c[i].numpy(), obb_rotation=axes[i].numpy(), obb_extent=(phi[i] - plo[i]).numpy(),
+            n_surfels=int(cnt[i]),
+        ))
+    return out
+
+
+def map_target_geometries(state: LabelState, positions: torch.Tensor, min_probability: float = 0.5,
+                          ) -> list[TargetGeometry]:
+    """Geometry of every target over the whole map: surfels whose instance is set and whose most
+    probable label is a class with probability >= ``min_probability``. O(N) over the map: call it
+    when the targets need refreshing, not necessarily every frame."""
+    label = state.top[:, 0].long()  # cached most probable label (255 = none)
+    prob = state.top_p[:, 0].float()
+    ok = (state.instance[:, 0] > 0) & (label < BACKGROUND) & (prob >= min_probability)
+    tid = torch.where(ok, state.instance[:, 0], torch.zeros_like(state.instance[:, 0]))
+    geo = target_geometries(positions.cpu(), tid.cpu())
+    if geo:
+        # class of a target = the most common label among its surfels
+        t_all = tid[ok].long().cpu()
+        l_all = label[ok].cpu()
+        for g in geo:
+            g.class_id = int(torch.mode(l_all[t_all == g.target_id]).values)
+    return geo
+
+
+class SemanticLabeller:
+    """Per-frame label update of the surfel map (Algorithm 3 + eq. 16-18).
+
+    Works on plain tensors: a ``LabelState`` (views of the map's label channels), the surfel
+    positions (N, 3) world metres, and the render of the current view (index HxW, vertex HxWx3).
+    """
+
+    def __init__(self, cfg: LabellingConfig | None = None):
+        self.cfg = cfg or LabellingConfig()
+        self.rng = np.random.default_rng(self.cfg.seed)
+
+    def update(self, state: LabelState, positions: torch.Tensor | None, index, vertex, boxes: Sequence[Any],
+               ) -> list[TargetGeometry]:
+        """Label the surfels of every box; return the geometry of each target from the object
+        surfels selected in this frame (the visible part; ``map_target_geometries`` gives the
+        whole-map version), or [] when ``positions`` is None (skips that cost).
+
+        index:  HxW int64 surfel ids of the current view (torch or numpy; -1 none).
+        vertex: HxWx3 float world positions of the rendered surfels, metres.
+        boxes:  fused boxes (anything ``as_label_box`` accepts: class id, score, target id).
+
+        A surfel selected by several boxes takes one observation this frame: object evidence
+        before background, then the smaller box (nested boxes: the cup inside the table's box).
+        """
+        cfg = self.cfg
+        idx_np = index.cpu().numpy() if isinstance(index, torch.Tensor) else np.asarray(index)
+        ver_np = vertex.cpu().numpy() if isinstance(vertex, torch.Tensor) else np.asarray(vertex)
+        dev = state.ids.device
+        rows, labels, strengths, tids, prio = [], [], [], [], []
+        class_of: dict[int, int] = {}
+        for raw in boxes:
+            box = as_label_box(raw)
+            sel = select_box_surfels(idx_np, ver_np, box.xyxy, cfg, self.rng, unique=False)
+            score = float(np.clip(box.score, cfg.score_min, cfg.score_max))
+            class_of[box.target_id] = box.class_id
+            # Object evidence outranks background; among objects the smaller box wins (a cup on a
+            # table belongs to the cup's box, not to the table's that contains it).
+            area = max(1.0, (box.x1 - box.x0) * (box.y1 - box.y0))
+            for r, lab, a, p in ((sel.object_rows, box.class_id, score, 1.0 + 1.0 / area),
+                                 (sel.background_rows, BACKGROUND, cfg.background_evidence, 0.0)):
+                n = len(r)
+                if n:
+                    rows.append(r)
+                    labels.append(np.full(n, lab))
+                    strengths.append(np.full(n, a, dtype=np.float32))
+                    tids.append(np.full(n, box.target_id if lab != BACKGROUND else 0))
+                    prio.append(np.full(n, p, dtype=np.float64))
+        if not rows:
+            return []
+        rows_a, labels_a = np.concatenate(rows), np.concatenate(labels)
+        strengths_a, tids_a, prio_a = np.concatenate(strengths), np.concatenate(tids), np.concatenate(prio)
+        order = np.argsort(-prio_a, kind="stable")
+        _, first = np.unique(rows_a[order], return_index=True)
+        pick = order[first]
+        rows_t = torch.from_numpy(rows_a[pick]).to(dev)
+        fuse_observations(state, rows_t, torch.from_numpy(labels_a[pick]).to(dev),
+                          torch.from_numpy(strengths_a[pick]).to(dev), cfg, torch.from_numpy(tids_a[pick]).to(dev))
+        if positions is None:
+            return []
+        obj = labels_a[pick] != BACKGROUND
+        frame_tid = torch.from_numpy(np.where(obj, tids_a[pick], 0))
+        geo = target_geometries(positions[rows_t].cpu(), frame_tid, class_of)
+        return geo

@@ -1,0 +1,157 @@
+"""``objectfusion run``: a dataset through the pipeline into a run folder (see objectfusion.outputs)."""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+from tqdm import tqdm
+
+import detection
+from surfels.map_io import save_map
+from surfels.trajectory import write_tum_trajectory
+
+from objectfusion import configuration
+from objectfusion.config import RunConfig
+from objectfusion.datasets import Dataset, DatasetError, open_dataset
+from objectfusion.labelling.segmentation import colorize
+from objectfusion.outputs import JsonLinesWriter, atomic_write_json, atomic_write_png
+from objectfusion.pipeline import ObjectFusionPipeline, ProcessedFrame
+
+log = logging.getLogger(__name__)
+
+MAP_FILE = "map.surfels"
+
+
+@dataclass
+class RunResult:
+    out_dir: Path
+    summary: dict
+    pipeline: ObjectFusionPipeline
+
+
+def build_detector(config: RunConfig, dataset: Dataset):
+    """The configured detector, or None for ``none`` (geometry only)."""
+    d = config.detection
+    name = d.detector
+    if name in ("none", ""):
+        return None
+    options: dict = {}
+    if name == "simulated":
+        # Simulated detections come from the ground-truth boxes `objectfusion synth` wrote.
+        if not (Path(dataset.path) / "gt" / "boxes.jsonl").is_file():
+            raise DatasetError(
+                f"{dataset.path}: the simulated detector needs a folder written by `objectfusion synth` "
+                "(with gt/boxes.jsonl); generate one with `objectfusion synth DIR` and run on DIR"
+            )
+        options.update(path=dataset.path, seed=d.seed, noise=d.simulated)
+    elif name in ("nanodet", "ssd"):
+        if d.score_threshold is not None:
+            options["score_threshold"] = d.score_threshold
+        if d.nms_iou is not None:
+            options["nms_iou"] = d.nms_iou
+        if d.model_path:
+            options["model_path"] = d.model_path
+    elif name == "torchvision" and d.model_path:
+        options["weights_path"] = d.model_path
+    return detection.create(name, **options)
+
+
+def _box_record(b) -> dict:
+    return {"x_left": b.x_left, "y_top": b.y_top, "width": b.width, "height": b.height,
+            "class_name": b.label if hasattr(b, "label") else b.class_name, "class_id": b.class_id,
+            "score": b.score, **({"target_id": b.target_id} if hasattr(b, "target_id") else {})}
+
+
+class _SegmentationWriter:
+    def __init__(self, out: Path, strategies: tuple[str, ...]) -> None:
+        self.dirs = {}
+        for s in strategies:
+            d = out / "segmentation" / s
+            (d / "instance").mkdir(parents=True, exist_ok=True)
+            self.dirs[s] = d
+
+    def write(self, p: ProcessedFrame, color: Optional[np.ndarray]) -> None:
+        for s, d in self.dirs.items():
+            cls, inst = p.class_masks[s], p.instance_masks[s]
+            atomic_write_png(d / f"{p.index:06d}.png", cls)
+            atomic_write_png(d / "instance" / f"{p.index:06d}.png", inst.astype(np.uint16))
+            atomic_write_png(d / f"{p.index:06d}_color.png", colorize(cls, inst, color))
+
+
+def run(dataset_spec: str, out_dir: str | Path, config: RunConfig,
+        on_frame: Optional[Callable] = None) -> RunResult:
+    """Run the pipeline over a dataset and write the run folder. ``on_frame(pipeline, frame, result,
+    processed)`` is called after every frame (the live viewer uses it)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    dataset = open_dataset(dataset_spec, config.dataset)
+    if len(dataset) == 0:
+        raise DatasetError(f"{dataset_spec}: no frames selected")
+    (out / "config.yaml").write_text(configuration.dump_yaml(config))  # rewritten atomically below
+    detector = build_detector(config, dataset)
+    subset = config.dataset.start != 0 or config.dataset.stride != 1
+    pipe = ObjectFusionPipeline(config, dataset.intrinsics, detector, by_timestamp=subset)
+    seg = _SegmentationWriter(out, pipe.strategies) if detector is not None else None
+    colors: dict[int, np.ndarray] = {}
+    t_start = time.perf_counter()
+    n = 0
+    with JsonLinesWriter(out / "detections.jsonl") if detector is not None else _Null() as det_log:
+        def emit(processed: list[ProcessedFrame]) -> None:
+            for p in processed:
+                det_log.write({"frame": p.index, "source_index": p.source_index, "timestamp": p.timestamp,
+                               "raw": [_box_record(d) for d in p.raw], "fused": [_box_record(b) for b in p.fused]})
+                seg.write(p, colors.pop(p.index, None))
+
+        for frame in tqdm(dataset, total=len(dataset), disable=not config.output.progress, desc="objectfusion",
+                          unit="frame"):
+            if detector is not None and pipe.scheduler.is_selected(frame.index):
+                colors[frame.index] = frame.color
+            result, processed = pipe.step(frame)
+            emit(processed)
+            if on_frame is not None:
+                on_frame(pipe, frame, result, processed)
+            n += 1
+        emit(pipe.finish())
+    elapsed = time.perf_counter() - t_start
+    stamps, poses = pipe.slam.trajectory()
+    ok = pipe.slam.tracking_ok
+    write_tum_trajectory(out / "trajectory.txt", stamps[ok], poses[ok])
+    if config.output.save_map:
+        save_map(pipe.slam.map, out / MAP_FILE, metadata={"dataset": str(dataset_spec)})
+    if detector is not None:
+        atomic_write_json(out / "objects.json", {"objects": pipe.objects()})
+    summary = {
+        "dataset": str(dataset_spec),
+        "layout": dataset.layout,
+        "frames": n,
+        "frames_skipped": [{"index": i, "error": e} for i, e in dataset.skipped],
+        "seconds": elapsed,
+        "fps": n / elapsed if elapsed > 0 else 0.0,
+        "tracking_failures": len(pipe.tracking_failures),
+        "tracking_failure_frames": [{"index": i, "reason": r} for i, r in pipe.tracking_failures],
+        "surfels": len(pipe.slam.map),
+        "detector": config.detection.detector if detector is not None else "none",
+        "processed_frames": len(pipe.timings.get("targets_ms", [])),
+        "timings_ms": pipe.timing_summary(),
+    }
+    atomic_write_json(out / "summary.json", summary)
+    from surfels.trajectory import atomic_write_text
+
+    atomic_write_text(out / "config.yaml", configuration.dump_yaml(config))
+    return RunResult(out, summary, pipe)
+
+
+class _Null:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return None
+
+    def write(self, record):
+        pass

@@ -1,0 +1,284 @@
+"""Ray-cast rendering of a synthetic scene: colour, exact depth, class/instance masks, GT boxes.
+
+One open3d RaycastingScene holds all static geometry and is reused for every frame. A moving
+obstacle lives in its own scene in its object frame: the camera rays inside its projected 3D box
+are moved into that frame (a rigid transform keeps the ray parameter t, hence depth) and the
+nearer hit wins.
+
+Rays are cast through pixel centres with camera-frame directions ((u - cx) / fx, (v - cy) / fy, 1),
+so the hit parameter t *is* the depth along the optical axis.
+
+Visibility of an object = its visible pixels / the pixels it would cover unoccluded in the same
+view. The unoccluded count tests rays against a scene that holds that object alone, and only
+where the answer is not already known: inside the object's projected 3D box, at pixels that do
+not show the object but show something nearer than the object's farthest box corner (elsewhere
+the object cannot be hidden). Exact, and cheap.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import open3d as o3d
+import open3d.core as o3c
+
+from surfels.camera import Intrinsics, pixel_grid
+from objectfusion.synthetic.scene import MeshSoup, SceneLayout, SceneObject
+from objectfusion.synthetic.texture import ProceduralTexture
+
+_INVALID = np.uint32(o3d.t.geometry.RaycastingScene.INVALID_ID)
+
+
+@dataclass
+class RenderedView:
+    """One noise-free rendering (HxW arrays).
+
+    color: HxWx3 uint8 RGB. depth: float32 metres along the optical axis (0 = no surface).
+    cos_incidence: float32 |cos| of the angle between viewing ray and surface normal.
+    class_mask: uint8 class_id + 1 (0 = background). instance_mask: uint16 (0 = none).
+    boxes: list of box dicts (see ``SceneRenderer.boxes``).
+    """
+
+    color: np.ndarray
+    depth: np.ndarray
+    cos_incidence: np.ndarray
+    class_mask: np.ndarray
+    instance_mask: np.ndarray
+    boxes: list[dict]
+
+
+def _raycasting_scene(soup: MeshSoup) -> o3d.t.geometry.RaycastingScene:
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3c.Tensor(soup.vertices), o3c.Tensor(soup.triangles))
+    return scene
+
+
+def _transform_rays(rays: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Rays (..., 6) float32 moved by the rigid transform T (4x4)."""
+    R = T[:3, :3].astype(np.float32)
+    out = np.empty_like(rays)
+    out[..., :3] = rays[..., :3] @ R.T + T[:3, 3].astype(np.float32)
+    out[..., 3:] = rays[..., 3:] @ R.T
+    return out
+
+
+def _face_normals(soup: MeshSoup) -> np.ndarray:
+    v = soup.vertices.astype(np.float64)
+    a, b, c = (v[soup.triangles[:, k]] for k in range(3))
+    n = np.cross(b - a, c - a)
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
+
+
+@dataclass
+class _TriangleTables:
+    """Per-triangle attributes of a MeshSoup plus a last 'no hit' row (all zero)."""
+
+    keys: np.ndarray  # int32 texture keys
+    light: np.ndarray  # float32 shading x 255
+    instance: np.ndarray  # uint16
+    class_label: np.ndarray  # uint8
+    packed: np.ndarray  # uint32 key | instance << 16: one gather gives both
+    normals: np.ndarray  # (M, 3) face normals in the soup's frame
+    first_vertex: np.ndarray  # (M, 3) one vertex of each triangle, same frame
+
+    @classmethod
+    def build(cls, soup: MeshSoup) -> "_TriangleTables":
+        n = _face_normals(soup)
+        z = lambda a: np.concatenate([a, np.zeros((1,) + a.shape[1:], a.dtype)])
+        keys = z(ProceduralTexture.triangle_keys(soup.material, n))
+        if keys.max(initial=0) >= 1 << 16:
+            raise ValueError(f"scene has {keys.max() // 3 + 1} materials; at most {(1 << 16) // 3} are supported")
+        instance = z(soup.instance.astype(np.uint16))
+        return cls(
+            keys=keys,
+            light=z(ProceduralTexture.triangle_light(n)),
+            instance=instance,
+            class_label=z(soup.class_label.astype(np.uint8)),
+            packed=keys.astype(np.uint32) | (instance.astype(np.uint32) << np.uint32(16)),
+            normals=n,
+            first_vertex=soup.vertices[soup.triangles[:, 0]].astype(np.float64),
+        )
+
+    def plane_offsets(self, camera_center: np.ndarray) -> np.ndarray:
+        """|n . (v0 - c)| per triangle (+ a zero 'no hit' row): the distance of the camera centre
+        ``c`` to each triangle's plane, float32. For a hit at ray parameter t along a ray d this gives
+        |cos(incidence)| = offset / (t |d|) without touching the per-pixel normals."""
+        h = np.abs(np.einsum("mk,mk->m", self.normals, self.first_vertex - camera_center))
+        return np.append(h, 0.0).astype(np.float32)
+
+    def index(self, prim: np.ndarray) -> np.ndarray:
+        """Row of each primitive id (the 'no hit' id maps to the zero row)."""
+        return np.minimum(prim, np.uint32(len(self.keys) - 1))
+
+
+class SceneRenderer:
+    """Renders views of a SceneLayout with a procedural texture (see module docstring)."""
+
+    def __init__(self, layout: SceneLayout, intrinsics: Intrinsics, texture: ProceduralTexture, threads: int = 0):
+        self.layout = layout
+        self.intrinsics = intrinsics
+        self.texture = texture
+        self.threads = int(threads)
+        static = layout.static_soup()
+        self._static = _TriangleTables.build(static)
+        self._static_scene = _raycasting_scene(static)
+        obstacle = layout.obstacle_soup()
+        self._obstacle = None if obstacle is None else _TriangleTables.build(obstacle)
+        self._obstacle_scene = None if obstacle is None else _raycasting_scene(obstacle)
+        # one scene per labelled object (the obstacle's in its own frame) for unoccluded counts
+        self._object_scenes = {o.instance_id: _raycasting_scene(layout.object_soup(o.instance_id)) for o in layout.objects}
+        u, v = pixel_grid(intrinsics)
+        self._dirs_c = np.ascontiguousarray(np.stack(
+            [(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy, np.ones_like(u)], axis=-1
+        ).astype(np.float32))
+        self._inv_dir_norm = (1.0 / np.linalg.norm(self._dirs_c, axis=-1)).astype(np.float32)
+        self._max_instance = max([o.instance_id for o in layout.objects], default=0)
+        # build every BVH now (open3d commits a scene lazily on its first query), so that
+        # frames rendered on several threads only ever read the scenes
+        probe = o3c.Tensor(np.array([[0, 0, 0, 0, 0, 1]], np.float32))
+        for scene in [self._static_scene, self._obstacle_scene, *self._object_scenes.values()]:
+            if scene is not None:
+                scene.cast_rays(probe)
+                scene.test_occlusions(probe)
+        self._class_of_instance = np.zeros(self._max_instance + 1, np.uint8)  # instance id -> class_id + 1
+        for o in layout.objects:
+            self._class_of_instance[o.instance_id] = o.class_id + 1
+
+    def rays(self, T_wc: np.ndarray) -> np.ndarray:
+        """HxWx6 float32 world rays (origin, direction with camera-frame z = 1) of camera T_wc."""
+        return self._rays_and_directions(T_wc)[0]
+
+    def _rays_and_directions(self, T_wc: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+        """(HxWx6 rays, [dx, dy, dz] world direction planes); planes keep later per-pixel math contiguous."""
+        H, W = self.intrinsics.height, self.intrinsics.width
+        dirs = cv2.split(cv2.transform(self._dirs_c, T_wc[:3, :3].astype(np.float32)))
+        origin = [np.full((H, W), np.float32(c), np.float32) for c in T_wc[:3, 3]]
+        return cv2.merge(origin + list(dirs)), list(dirs)
+
+    def _cast(self, scene, rays: np.ndarray):
+        """(t_hit, primitive ids, primitive normals) of rays (..., 6) float32 against ``scene``."""
+        out = scene.cast_rays(o3c.Tensor.from_numpy(np.ascontiguousarray(rays)), nthreads=self.threads)
+        return out["t_hit"].numpy(), out["primitive_ids"].numpy(), out["primitive_normals"].numpy()
+
+    def _box_rect(self, obj: SceneObject, T_cw: np.ndarray) -> tuple[int, int, int, int, float]:
+        """Pixel rectangle (x0, y0, x1, y1; end exclusive) holding the object's projected 3D box,
+        and the box's farthest depth (metres)."""
+        H, W = self.intrinsics.height, self.intrinsics.width
+        K = self.intrinsics
+        pc = obj.corners() @ T_cw[:3, :3].T + T_cw[:3, 3]
+        zmax = float(pc[:, 2].max())
+        if np.any(pc[:, 2] < 1e-3):
+            return 0, 0, W, H, zmax
+        u = K.fx * pc[:, 0] / pc[:, 2] + K.cx
+        v = K.fy * pc[:, 1] / pc[:, 2] + K.cy
+        x0 = int(np.clip(np.floor(u.min()) - 1, 0, W))
+        x1 = int(np.clip(np.ceil(u.max()) + 2, 0, W))
+        y0 = int(np.clip(np.floor(v.min()) - 1, 0, H))
+        y1 = int(np.clip(np.ceil(v.max()) + 2, 0, H))
+        return x0, y0, x1, y1, zmax
+
+    def render(self, T_wc: np.ndarray, objects: list[SceneObject], T_wo_obstacle: np.ndarray | None = None) -> RenderedView:
+        """Noise-free view from camera ``T_wc``; ``objects`` are the records at this frame (for the
+        projected 3D boxes); ``T_wo_obstacle`` is the obstacle's pose (required when the scene has one)."""
+        rays, dirs = self._rays_and_directions(T_wc)
+        t, prim, _ = self._cast(self._static_scene, rays)
+        st = self._static
+        row = st.index(prim)
+        hit = prim != _INVALID
+        packed = st.packed[row]
+        keys = (packed & np.uint32(0xFFFF)).astype(np.int32)
+        instance = (packed >> np.uint32(16)).astype(np.uint16)
+        light = st.light[row]
+        t = np.where(hit, t, np.float32(0.0))
+        # world hit points o + t d, as three contiguous planes
+        points = []
+        for k in range(3):
+            p = np.multiply(t, dirs[k])
+            p += np.float32(T_wc[k, 3])
+            points.append(p)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cos_inc = st.plane_offsets(T_wc[:3, 3])[row] * self._inv_dir_norm / t
+        T_cw = np.linalg.inv(T_wc)
+        if self._obstacle_scene is not None:
+            if T_wo_obstacle is None:
+                raise ValueError("this scene has a moving obstacle: render() needs its pose T_wo_obstacle")
+            obj = next(o for o in objects if o.moving)
+            x0, y0, x1, y1, _ = self._box_rect(obj, T_cw)
+            if x1 > x0 and y1 > y0:
+                local = _transform_rays(rays[y0:y1, x0:x1], np.linalg.inv(T_wo_obstacle))
+                t2, prim2, _ = self._cast(self._obstacle_scene, local)
+                win = (slice(y0, y1), slice(x0, x1))
+                near = (prim2 != _INVALID) & ((t2 < t[win]) | ~hit[win])
+                if near.any():
+                    ob = self._obstacle
+                    r2 = ob.index(prim2)
+                    R = T_wo_obstacle[:3, :3]
+                    light2 = ProceduralTexture.triangle_light(ob.normals @ R.T)  # lit in the world
+                    t[win] = np.where(near, t2, t[win])
+                    hit[win] |= near
+                    keys[win] = np.where(near, ob.keys[r2], keys[win])
+                    light[win] = np.where(near, np.append(light2, 0.0).astype(np.float32)[r2], light[win])
+                    instance[win] = np.where(near, ob.instance[r2], instance[win])
+                    # the obstacle's texture is attached to its own frame, so it moves with it
+                    local_pts = local[..., :3] + np.where(near, t2, 0)[..., None] * local[..., 3:]
+                    for k in range(3):
+                        points[k][win] = np.where(near, local_pts[..., k], points[k][win])
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        cos2 = ob.plane_offsets(local[0, 0, :3].astype(np.float64))[r2] * self._inv_dir_norm[win] / t2
+                    cos_inc[win] = np.where(near, cos2, cos_inc[win])
+        cos_inc = np.where(hit, np.minimum(cos_inc, np.float32(1.0)), np.float32(0.0))
+        class_mask = self._class_of_instance[instance]
+        color = self.texture.shade(points, keys, light)
+        boxes = self.boxes(rays, T_cw, t, instance, objects, T_wo_obstacle)
+        return RenderedView(color, t, cos_inc.astype(np.float32), class_mask, instance, boxes)
+
+    def boxes(self, rays: np.ndarray, T_cw: np.ndarray, depth: np.ndarray, instance: np.ndarray, objects: list[SceneObject],
+              T_wo_obstacle: np.ndarray | None) -> list[dict]:
+        """GT boxes of the objects with at least one visible pixel.
+
+        Each: x_left, y_top, width, height (pixels: the bounding rectangle of the visible instance
+        pixels, width = x_max - x_min + 1), class_name, class_id, instance_id, visibility (visible /
+        unoccluded pixels, in (0, 1]), truncated (the unoccluded object touches the image border),
+        visible_pixels, unoccluded_pixels.
+        """
+        H, W = instance.shape
+        out = []
+        for obj in objects:
+            # the projected 3D box holds every pixel of the object (a convex hull of its corners)
+            x0, y0, x1, y1, zmax = self._box_rect(obj, T_cw)
+            window = instance[y0:y1, x0:x1] == obj.instance_id
+            visible = int(np.count_nonzero(window))
+            if visible == 0:
+                continue
+            cols = np.flatnonzero(window.any(axis=0))
+            rows = np.flatnonzero(window.any(axis=1))
+            # only pixels showing something nearer than the object's far side can hide it
+            unknown = ~window & (depth[y0:y1, x0:x1] < zmax)
+            covered = window.copy()
+            if unknown.any():
+                sub = rays[y0:y1, x0:x1][unknown]
+                if obj.moving and T_wo_obstacle is not None:
+                    sub = _transform_rays(sub, np.linalg.inv(T_wo_obstacle))
+                covered[unknown] = self._object_scenes[obj.instance_id].test_occlusions(
+                    o3c.Tensor.from_numpy(np.ascontiguousarray(sub)), nthreads=self.threads).numpy()
+            unoccluded = int(np.count_nonzero(covered))
+            truncated = bool(
+                (y0 == 0 and covered[0].any()) or (y1 == H and covered[-1].any())
+                or (x0 == 0 and covered[:, 0].any()) or (x1 == W and covered[:, -1].any())
+            )
+            out.append({
+                "x_left": float(x0 + cols[0]),
+                "y_top": float(y0 + rows[0]),
+                "width": float(cols[-1] - cols[0] + 1),
+                "height": float(rows[-1] - rows[0] + 1),
+                "class_name": obj.class_name,
+                "class_id": int(obj.class_id),
+                "instance_id": int(obj.instance_id),
+                "visibility": float(visible / unoccluded),
+                "truncated": truncated,
+                "visible_pixels": visible,
+                "unoccluded_pixels": unoccluded,
+            })
+        return out

@@ -1,0 +1,86 @@
+"""Algorithm 2 of the paper: MIX two target maps with ``reward`` (eq. 8) and ``punish`` (eq. 9)."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from objectfusion.targets.boxes import Box, boxes_xywh, greedy_match, iou_matrix, labels_equal, xywh_to_xyxy
+
+
+def _merged_id(a: int, b: int) -> int:
+    """The id a rewarded pair keeps: the older (smaller) existing id; -1 when neither has one."""
+    ids = [i for i in (a, b) if i >= 0]
+    return min(ids) if ids else -1
+
+
+def reward(box_a: Box, box_b: Box, theta_conf: float) -> Box:
+    """reward(boxA, boxB), eq. 8: the pair's mean geometry with a raised score.
+
+    Geometry: the mean of x_left, y_top, width and height of the two boxes (pixels).
+    Score: eq. 8 is garbled in the paper ("frac(score_A + score_B) theta_conf"); it is read here as
+    ``min(1, theta_conf * (score_A + score_B) / 2)`` -- the mean score raised by theta_conf
+    (1.06 in the paper) and capped at 1 as the text says ("the maximum for the score of a box is 1").
+    Label and class id are box A's (MIX only rewards same-label pairs); the target id is the older
+    (smaller) of the two existing ids, so a target keeps its identity when it is re-observed.
+    """
+    score = min(1.0, theta_conf * 0.5 * (box_a.score + box_b.score))
+    return Box(
+        x_left=0.5 * (box_a.x_left + box_b.x_left),
+        y_top=0.5 * (box_a.y_top + box_b.y_top),
+        width=0.5 * (box_a.width + box_b.width),
+        height=0.5 * (box_a.height + box_b.height),
+        score=score,
+        label=box_a.label,
+        class_id=box_a.class_id if box_a.class_id >= 0 else box_b.class_id,
+        target_id=_merged_id(box_a.target_id, box_b.target_id),
+        in_view=box_a.in_view or box_b.in_view,
+        observed=box_a.observed or box_b.observed,
+    )
+
+
+def punish(box: Box, theta_pun: float) -> Box:
+    """punish / decay, eq. 9: same geometry, score multiplied by theta_pun (0.94 in the paper)."""
+    return Box(box.x_left, box.y_top, box.width, box.height, box.score * theta_pun, box.label, box.class_id,
+               box.target_id, box.in_view, box.observed)
+
+
+def mix(
+    map_a: Sequence[Box],
+    map_b: Sequence[Box],
+    iou_threshold: float,
+    theta_conf: float,
+    theta_pun_a: float,
+    theta_pun_b: float,
+    removal_threshold: float,
+) -> list[Box]:
+    """Map_C = MIX(Map_A, Map_B), Algorithm 2.
+
+    Pairs (boxA, boxB) with the same label and IoU(boxA, boxB) > ``iou_threshold`` are rewarded
+    (eq. 8). Algorithm 2 does not say what happens when a box overlaps several others; here the
+    matching is one-to-one, greedy by descending IoU (ties by index), so it is deterministic.
+    Every unmatched box of A is punished with ``theta_pun_a`` and every unmatched box of B with
+    ``theta_pun_b`` (eq. 9; pass 1.0 to keep a map unchanged, as the paper does when mixing Map_tmp
+    with Map_local). Boxes whose score falls below ``removal_threshold`` are dropped.
+
+    Output order: for each box of A in order, its rewarded or punished box; then B's unmatched boxes
+    in order.
+    """
+    if iou_threshold < 0 or iou_threshold >= 1:
+        raise ValueError(f"mix: iou_threshold must be in [0, 1), got {iou_threshold}")
+    a, b = list(map_a), list(map_b)
+    partner = [-1] * len(a)
+    matched_b = np.zeros(len(b), dtype=bool)
+    if a and b:
+        iou = iou_matrix(xywh_to_xyxy(boxes_xywh(a)), xywh_to_xyxy(boxes_xywh(b)))
+        allowed = (iou > iou_threshold) & labels_equal([x.label for x in a], [x.label for x in b])
+        for i, j in greedy_match(iou, allowed):
+            partner[i] = j
+            matched_b[j] = True
+    out: list[Box] = []
+    for i, box_a in enumerate(a):
+        j = partner[i]
+        out.append(reward(box_a, b[j], theta_conf) if j >= 0 else punish(box_a, theta_pun_a))
+    out.extend(punish(box_b, theta_pun_b) for j, box_b in enumerate(b) if not matched_b[j])
+    return [x for x in out if x.score >= removal_threshold]

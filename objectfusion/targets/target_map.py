@@ -1,0 +1,411 @@
+"""The global target map and its per-frame update, Algorithm 1 of the paper (§3.3-3.4).
+
+Reading of Algorithm 1 implemented here (the paper leaves these points open):
+
+* Targets are anchored in 3D: each keeps a world-frame centre (running mean of its box-centre
+  back-projections, or the centre set by the labelling stage) and, once the labelling stage gives
+  it one, a world-axis-aligned 3D extent. "Projecting Map_global into the current perspective"
+  (step 1) projects that 3D box, or, without an extent, the centre with the last box's size scaled by
+  the depth ratio. Targets outside the image, behind the camera, or hidden (measured depth in front
+  of them) form Map_tmp. A predicted target whose place the camera sees through (measured depth
+  behind it: it moved away) still takes part in MIX but is not reported unless a CNN box confirms it.
+* predict (step 5, eq. 10-15) needs the NEXT processed frame's pose, unknown when frame k is
+  processed. So it is split: at the end of update k each in-view box of Map_global is anchored
+  (patch-mean depth back-projection with frame k's depth and pose, eq. 10-12); at the start of
+  update k+1 the anchors are projected with the new pose (eq. 13-15), giving Map_slam^k.
+* Every in-view target enters a frame's fusion exactly once as a geometric prediction: through
+  Map_slam^k (step 4) when it was in view in the previous processed frame and its prediction
+  stays in view, otherwise through its step-1 projection in Map_local (targets re-entering the view,
+  or hidden last time). Entering twice (both maps hold the same targets) would reward every target
+  against itself each frame, and an undetected target's score would then grow instead of decay.
+* A CNN box is punished (theta_pun) once, after both MIX calls where it can find its target
+  (step 2 against Map_local, step 4 against Map_slam^k): so theta_pun_A = 1 in step 2 and the
+  punishment of CNN boxes that matched nothing (new targets) is applied after step 4. Boxes of
+  Map_global that are not CNN boxes were judged in step 2 or are Map_tmp, so theta_pun_B = 1 in
+  step 4. Unconfirmed Map_local and Map_slam boxes get theta_pun; Map_tmp gets 1 (paper).
+* The fused detections of a frame (the evaluated output) are the in-view Map_global boxes after
+  step 4 whose score is >= ``output_score_threshold``, whose target has been confirmed (rewarded
+  with a CNN box) at least ``min_confirmations`` times, and whose target a CNN box created or
+  confirmed within the last ``max_unconfirmed_frames`` processed frames. The paper reports by score
+  alone; with theta_pun = 0.94 a stale target (a single false positive, or the old place of an
+  object that moved) would then stay reported for ~8 processed frames. The last two rules are this
+  project's; bench/bench_targets.py measures each.
+* Ids: a rewarded pair keeps the older (smaller) id; the younger target of a merged pair is
+  deleted. New targets get ids from the map's own counter. A target that never got a 3D anchor
+  (no valid depth even in the widened patch, no stored centre) can be neither predicted nor
+  projected: it is reported in its own frame and deleted at the next one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from detection.types import Detection
+from objectfusion.targets.boxes import Box, boxes_xywh
+from objectfusion.targets.config import TargetMapConfig
+from objectfusion.targets.mix import mix, punish
+from objectfusion.targets.prediction import (
+    BoxAnchors,
+    anchor_boxes,
+    clip_boxes,
+    depth_check,
+    project_3d_boxes,
+    project_anchors,
+    world_to_camera,
+)
+from surfels.camera import Intrinsics
+
+
+@dataclass
+class Target:
+    """One global target, anchored in the world.
+
+    id: stable track id. class_name / class_id: its label. score: fused confidence in [0, 1].
+    center_w: (3,) world-frame centre in metres, or None when never anchored.
+    extent: (3,) full size of its world-axis-aligned 3D box in metres (from the labelling stage), or None.
+    last_seen: index of the last processed frame in which the target was in view.
+    box: its last in-view 2D box not cut by the image border (pixels of the frame it was seen in;
+    a box cut by the border replaces it only while the target has no 3D centre).
+    box_depth: depth (metres, camera z) of its centre in the frame of ``box``; nan when unknown.
+    first_seen: index of the frame that created it. n_confirmations: times rewarded with a CNN box.
+    last_confirmed: index of the last frame in which a CNN box created or confirmed it.
+    n_center_obs: observations averaged into center_w. n_surfels: surfels of its instance (labelling).
+    geometry_from_surfels: center_w / extent come from the labelling stage and are not overwritten
+    by box back-projections.
+    """
+
+    id: int
+    class_name: str
+    class_id: int
+    score: float
+    center_w: np.ndarray | None
+    extent: np.ndarray | None
+    last_seen: int
+    box: Box
+    box_depth: float = float("nan")
+    first_seen: int = -1
+    n_confirmations: int = 0
+    last_confirmed: int = -1
+    n_center_obs: int = 0
+    n_surfels: int = 0
+    geometry_from_surfels: bool = False
+
+
+@dataclass
+class _PendingPrediction:
+    """Map_slam^{k+1} anchored at frame k, waiting for the next processed frame's pose."""
+
+    boxes: list[Box]
+    anchors: BoxAnchors
+    frame_index: int
+
+
+@dataclass
+class TargetMapStats:
+    """Counts from the last update (for logs / summaries)."""
+
+    n_detections: int = 0
+    n_local: int = 0
+    n_tmp: int = 0
+    n_slam: int = 0
+    n_targets: int = 0
+    n_output: int = 0
+    n_new: int = 0
+    n_removed: int = 0
+
+
+class GlobalTargetMap:
+    """Map_global with Algorithm 1's update per processed frame. See the module docstring."""
+
+    def __init__(self, config: TargetMapConfig | None = None) -> None:
+        self.config = config or TargetMapConfig()
+        self._targets: dict[int, Target] = {}
+        self._next_id = 0
+        self._pending: _PendingPrediction | None = None
+        self._initialised = False
+        self._processed: list[int] = []  # indices of the latest processed frames (output rule)
+        self.stats = TargetMapStats()
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def targets(self) -> list[Target]:
+        """All global targets, by id."""
+        return [self._targets[i] for i in sorted(self._targets)]
+
+    def target(self, target_id: int) -> Target:
+        if target_id not in self._targets:
+            raise KeyError(f"GlobalTargetMap: no target with id {target_id} (known: {sorted(self._targets)})")
+        return self._targets[target_id]
+
+    def __len__(self) -> int:
+        return len(self._targets)
+
+    def set_geometry(self, target_id: int, center_w: np.ndarray, extent: np.ndarray | None, n_surfels: int) -> None:
+        """Give a target the 3D geometry found by the labelling stage: world centre (3,) metres,
+        full extent (3,) metres of its world-axis-aligned box (or None), and its surfel count.
+        Later projections of the target (step 1) use the 3D box."""
+        t = self.target(target_id)
+        c = np.asarray(center_w, dtype=np.float64).reshape(-1)
+        if c.shape != (3,) or not np.isfinite(c).all():
+            raise ValueError(f"set_geometry: center_w must be 3 finite numbers, got {center_w!r}")
+        if extent is not None:
+            e = np.asarray(extent, dtype=np.float64).reshape(-1)
+            if e.shape != (3,) or not np.isfinite(e).all() or (e < 0).any():
+                raise ValueError(f"set_geometry: extent must be 3 non-negative numbers (metres), got {extent!r}")
+            t.extent = e
+        t.center_w = c
+        t.n_surfels = int(n_surfels)
+        t.geometry_from_surfels = True
+
+    def update(
+        self,
+        detections: Sequence[Detection],
+        depth: np.ndarray,
+        T_wc: np.ndarray,
+        intrinsics: Intrinsics,
+        frame_index: int,
+    ) -> list[Box]:
+        """Algorithm 1 for one processed frame.
+
+        detections: the CNN boxes of this frame (pixels). depth: HxW float metres (0 = none) of the
+        same frame. T_wc: its 4x4 camera-to-world pose. Returns the fused detections of this frame:
+        in-view global targets (boxes clipped to the image, with ``target_id``) that pass the output
+        rule (see module docstring), ordered by target id.
+        """
+        self._check_inputs(depth, T_wc, intrinsics)
+        cfg = self.config
+        boxes = [Box.from_detection(d) for d in detections if d.score >= cfg.removal_threshold]
+        n_before = len(self._targets)
+        if not self._initialised:
+            # Map_slam^0 = Map_global = boxes
+            self._initialised = True
+            glob = list(boxes)
+            n_local = n_tmp = n_slam = 0
+        else:
+            slam = self._slam_prediction(depth, T_wc, intrinsics)  # Map_slam^k
+            covered = {b.target_id for b in slam}
+            local, tmp = self._project_global(covered, depth, T_wc, intrinsics)  # (1)
+            n_local, n_tmp, n_slam = len(local), len(tmp), len(slam)
+            th, conf, pun, rm = cfg.iou_threshold, cfg.theta_conf, cfg.theta_pun, cfg.removal_threshold
+            local = mix(boxes, local, th, conf, 1.0, pun, rm)  # (2) CNN boxes judged after (4)
+            glob = mix(tmp, local, th, conf, 1.0, 1.0, rm)  # (3) theta = 1: keep targets out of view
+            glob = mix(slam, glob, th, conf, pun, 1.0, rm)  # (4)
+            # deferred punishment of CNN boxes that found no target in (2) or (4): new targets
+            glob = [punish(b, pun) if b.target_id < 0 else b for b in glob]
+            glob = [b for b in glob if b.score >= rm]
+        n_new = sum(1 for b in glob if b.target_id < 0)
+        glob = self._commit_ids(glob, frame_index)
+        in_view = [b for b in glob if b.in_view]
+        targets = [self._targets[b.target_id] for b in in_view]
+        anchors = anchor_boxes(boxes_xywh(in_view), depth, T_wc, intrinsics, cfg.depth_patch_radius_px,
+                               cfg.max_depth_patch_radius_px, fallback_centers_w=self._centers(targets))
+        cut = self._cut_by_border(in_view, intrinsics)
+        self._commit_geometry(in_view, targets, anchors, cut, T_wc, frame_index)
+        self._pending = self._anchor_prediction(in_view, targets, anchors, cut, T_wc, frame_index)  # (5)
+        self._processed.append(frame_index)
+        del self._processed[: -(cfg.max_unconfirmed_frames + 1 if cfg.max_unconfirmed_frames >= 0 else 1)]
+        out = [b for b in glob if b.in_view and self._reportable(self._targets[b.target_id], b)]
+        out.sort(key=lambda b: b.target_id)
+        self.stats = TargetMapStats(
+            n_detections=len(boxes), n_local=n_local, n_tmp=n_tmp, n_slam=n_slam,
+            n_targets=len(self._targets), n_output=len(out), n_new=n_new,
+            n_removed=n_before + n_new - len(self._targets),
+        )
+        return out
+
+    def _reportable(self, t: Target, b: Box) -> bool:
+        """The output rule: score, confirmations, and a CNN confirmation within the latest
+        ``max_unconfirmed_frames`` + 1 processed frames (this one included)."""
+        cfg = self.config
+        if b.score < cfg.output_score_threshold or t.n_confirmations < cfg.min_confirmations:
+            return False
+        return cfg.max_unconfirmed_frames < 0 or t.last_confirmed >= self._processed[0]
+
+    # ------------------------------------------------------------------ steps
+    def _slam_prediction(self, depth: np.ndarray, T_wc: np.ndarray, intr: Intrinsics) -> list[Box]:
+        """Map_slam^k: project the previous frame's anchored boxes with this frame's pose (eq. 13-15)."""
+        p = self._pending
+        if p is None or len(p.boxes) == 0:
+            return []
+        cfg = self.config
+        xywh, z_p, ok = project_anchors(p.anchors, T_wc, intr, cfg.min_depth_m)
+        clipped, frac = clip_boxes(np.nan_to_num(xywh), intr)
+        keep = ok & (frac >= cfg.min_visible_fraction)
+        hidden, absent = depth_check(depth, np.nan_to_num(xywh), z_p, z_p, cfg.depth_patch_radius_px,
+                                     cfg.occlusion_margin_m, cfg.free_space_margin_m)
+        keep &= ~hidden  # hidden targets are left to step (1), which keeps them in Map_tmp
+        out = []
+        for i in np.flatnonzero(keep):
+            b = p.boxes[i]
+            t = self._targets.get(b.target_id)
+            if t is None:  # merged away or removed since
+                continue
+            x, y, w, h = clipped[i]
+            # an absent target (seen through) takes part in MIX but is reported only if a CNN box confirms it
+            out.append(Box(x, y, w, h, t.score, t.class_name, t.class_id, t.id, in_view=not absent[i]))
+        return out
+
+    def _project_global(self, covered: set[int], depth: np.ndarray, T_wc: np.ndarray, intr: Intrinsics) -> tuple[list[Box], list[Box]]:
+        """Step (1): Map_local (in view) and Map_tmp (out of view, behind, occluded or unanchored)
+        from the targets that Map_slam^k does not cover."""
+        cfg = self.config
+        targets = [t for t in self.targets if t.id not in covered]
+        if not targets:
+            return [], []
+        xywh, z, r, ok = self._project_targets(targets, T_wc, intr)
+        clipped, frac = clip_boxes(np.nan_to_num(xywh), intr)
+        in_view = ok & (frac >= cfg.min_visible_fraction)
+        hidden, absent = depth_check(depth, np.nan_to_num(xywh), z - r, z + r, cfg.depth_patch_radius_px,
+                                     cfg.occlusion_margin_m, cfg.free_space_margin_m)
+        hidden &= in_view
+        in_view &= ~hidden
+        local, tmp = [], []
+        for i, t in enumerate(targets):
+            if in_view[i]:
+                x, y, w, h = clipped[i]
+                # an absent target (seen through) takes part in MIX but is reported only if confirmed
+                local.append(Box(x, y, w, h, t.score, t.class_name, t.class_id, t.id, in_view=not absent[i]))
+            elif t.center_w is None:
+                # never anchored in 3D (no valid depth) and no longer carried by Map_slam: it cannot
+                # be projected, so it is dropped (a new detection starts a new target)
+                del self._targets[t.id]
+            elif ok[i] and not hidden[i]:
+                # out of the image: its unclipped projection can only overlap boxes at the border
+                x, y, w, h = xywh[i]
+                tmp.append(Box(x, y, w, h, t.score, t.class_name, t.class_id, t.id, in_view=False))
+            else:
+                # behind the camera or hidden: a zero-size box never overlaps anything
+                tmp.append(Box(-1.0, -1.0, 0.0, 0.0, t.score, t.class_name, t.class_id, t.id, in_view=False))
+        return local, tmp
+
+    def _project_targets(self, targets: list[Target], T_wc: np.ndarray, intr: Intrinsics) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """2D boxes of targets in the view of ``T_wc``: the 3D box when an extent is known, else the
+        centre with the last box's size scaled by box_depth / z. Returns (xywh, z of the centre,
+        r = half the 3D box diagonal (0 without extent; the surface at the centre pixel lies within
+        z +- r), ok)."""
+        n = len(targets)
+        xywh = np.full((n, 4), np.nan)
+        z = np.full(n, np.nan)
+        r = np.zeros(n)
+        ok = np.zeros(n, dtype=bool)
+        centers = np.array([t.center_w if t.center_w is not None else (np.nan,) * 3 for t in targets], dtype=np.float64)
+        has_c = np.isfinite(centers).all(axis=1)
+        has_e = np.array([t.extent is not None for t in targets]) & has_c
+        if has_e.any():
+            ext = np.array([t.extent for t, e in zip(targets, has_e) if e], dtype=np.float64)
+            b3, z3, ok3 = project_3d_boxes(centers[has_e], ext, T_wc, intr, self.config.min_depth_m)
+            xywh[has_e], z[has_e], ok[has_e] = b3, z3, ok3
+            r[has_e] = 0.5 * np.linalg.norm(ext, axis=1)
+        rest = has_c & ~has_e
+        if rest.any():
+            sizes = np.array([[t.box.width, t.box.height] for t, r in zip(targets, rest) if r])
+            box_z = np.array([t.box_depth for t, r in zip(targets, rest) if r])
+            anchors = BoxAnchors(centers[rest], box_z, sizes, np.isfinite(box_z) & (box_z > 0))
+            b2, z2, ok2 = project_anchors(anchors, T_wc, intr, self.config.min_depth_m)
+            xywh[rest], z[rest], ok[rest] = b2, z2, ok2
+        return xywh, z, r, ok
+
+    def _commit_ids(self, glob: list[Box], frame_index: int) -> list[Box]:
+        """New targets for unassigned boxes (fresh ids), confirmation counts, scores, and deletion
+        of targets that were removed (score) or merged into an older one."""
+        out: list[Box] = []
+        for b in glob:
+            if b.target_id < 0:
+                tid = self._next_id
+                self._next_id += 1
+                b = b.with_(target_id=tid)
+                self._targets[tid] = Target(tid, b.label, b.class_id, b.score, None, None, frame_index, b,
+                                            first_seen=frame_index)
+            elif b.observed:
+                self._targets[b.target_id].n_confirmations += 1
+            if b.observed:
+                self._targets[b.target_id].last_confirmed = frame_index
+            self._targets[b.target_id].score = b.score
+            out.append(b)
+        alive = {b.target_id for b in out}
+        for tid in [i for i in self._targets if i not in alive]:
+            del self._targets[tid]
+        return out
+
+    def _commit_geometry(self, boxes: list[Box], targets: list[Target], anchors: BoxAnchors, cut: np.ndarray,
+                         T_wc: np.ndarray, frame_index: int) -> None:
+        """Boxes and world centres of the in-view targets. A CNN-confirmed box refreshes its target's
+        centre (running mean of back-projected box centres, newest weight >= 1/(center_max_weight+1)).
+        A box cut by the image border has a biased centre and a shrunken size: it leaves the target's
+        full box and centre alone (so its projection stays right when it re-enters)."""
+        if not boxes:
+            return
+        cfg = self.config
+        centers = self._centers(targets)
+        has_c = np.isfinite(centers).all(axis=1)
+        observed = np.array([b.observed for b in boxes])
+        surfel = np.array([t.geometry_from_surfels for t in targets])
+        keep_old = cut & has_c  # these keep box and centre
+        upd = observed & anchors.valid & ~surfel & ~keep_old
+        n = np.minimum(np.array([t.n_center_obs for t in targets]), cfg.center_max_weight)[:, None]
+        mean = np.where(has_c[:, None], (n * np.nan_to_num(centers) + anchors.centers_w) / (n + 1), anchors.centers_w)
+        new_c = np.where(upd[:, None], mean, centers)
+        has_new = np.isfinite(new_c).all(axis=1)
+        z_c = world_to_camera(T_wc, np.nan_to_num(new_c))[:, 2]
+        for i, (b, t) in enumerate(zip(boxes, targets)):
+            t.last_seen = frame_index
+            if keep_old[i]:
+                continue
+            t.box = b
+            if upd[i]:
+                t.center_w = new_c[i].copy()
+                t.n_center_obs += 1
+            # depth of the (averaged) centre, so the box size and the centre stay consistent
+            if has_new[i]:
+                t.box_depth = float(z_c[i])
+            elif anchors.valid[i]:
+                t.box_depth = float(anchors.z[i])
+
+    def _anchor_prediction(self, boxes: list[Box], targets: list[Target], anchors: BoxAnchors, cut: np.ndarray,
+                           T_wc: np.ndarray, frame_index: int) -> _PendingPrediction:
+        """Step (5), first half: Map_slam^{k+1} anchored in 3D (eq. 10-12) from the in-view boxes.
+
+        A box cut by the image border is anchored at its target's world centre with the target's
+        full box size instead (its own centre pixel is not the object's centre)."""
+        cfg = self.config
+        idx = [i for i in np.flatnonzero(cut) if targets[i].center_w is not None and np.isfinite(targets[i].box_depth)]
+        if idx:
+            c = np.array([targets[i].center_w for i in idx])
+            z = world_to_camera(T_wc, c)[:, 2]
+            size = np.array([[targets[i].box.width, targets[i].box.height] for i in idx])
+            bz = np.array([targets[i].box_depth for i in idx])
+            ok = z > cfg.min_depth_m
+            idx_ok = np.asarray(idx)[ok]
+            anchors.centers_w[idx_ok] = c[ok]
+            anchors.z[idx_ok] = z[ok]
+            anchors.size_px[idx_ok] = size[ok] * (bz[ok] / z[ok])[:, None]
+            anchors.valid[idx_ok] = True
+        return _PendingPrediction(list(boxes), anchors, frame_index)
+
+    @staticmethod
+    def _centers(targets: list[Target]) -> np.ndarray:
+        """(N, 3) world centres of targets, nan rows where none."""
+        return np.array([t.center_w if t.center_w is not None else (np.nan,) * 3 for t in targets],
+                        dtype=np.float64).reshape(-1, 3)
+
+    def _cut_by_border(self, boxes: list[Box], intr: Intrinsics) -> np.ndarray:
+        """(N,) bool: the box touches the image border (within ``border_margin_px``)."""
+        if not boxes:
+            return np.zeros(0, dtype=bool)
+        xywh = boxes_xywh(boxes)
+        m = self.config.border_margin_px
+        return ((xywh[:, 0] <= m) | (xywh[:, 1] <= m) | (xywh[:, 0] + xywh[:, 2] >= intr.width - m)
+                | (xywh[:, 1] + xywh[:, 3] >= intr.height - m))
+
+    @staticmethod
+    def _check_inputs(depth: np.ndarray, T_wc: np.ndarray, intr: Intrinsics) -> None:
+        if not isinstance(depth, np.ndarray) or depth.ndim != 2:
+            raise ValueError(f"GlobalTargetMap.update: depth must be an HxW array of metres, got {getattr(depth, 'shape', type(depth))}")
+        if depth.shape != (intr.height, intr.width):
+            raise ValueError(f"GlobalTargetMap.update: depth is {depth.shape[1]}x{depth.shape[0]} but intrinsics are {intr.width}x{intr.height}")
+        T = np.asarray(T_wc)
+        if T.shape != (4, 4) or not np.isfinite(T).all():
+            raise ValueError(f"GlobalTargetMap.update: T_wc must be a finite 4x4 camera-to-world matrix, got shape {T.shape}")
