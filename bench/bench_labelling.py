@@ -2,8 +2,11 @@
 processed frame, with 10 objects in view at 640x480 (issue 6 target: <= 15 ms on this CPU).
 
 The scene is ray-cast analytically (10 boxes on a floor in front of a wall; one surfel per hit
-pixel, ~300 k surfels), the boxes are perfect. For scale the same run times the GrabCut baseline
-(2D segmentation of the same boxes, ``objectfusion.baselines.grabcut``) on a textured rendering.
+pixel, ~300 k surfels), the boxes are perfect. Baselines timed in the same run: the per-box
+reference of Algorithm 3 (``labeller.select_frame_surfels_per_box``: the same decisions, one box
+at a time, as the labeller did before its batching; fed to the same fusion, and checked to give
+identical masks), and the GrabCut baseline (2D segmentation of the same boxes,
+``objectfusion.baselines.grabcut``) on a textured rendering.
 
     .venv/bin/python bench/bench_labelling.py [--frames 20] [--threads 1] [--geometry]
 """
@@ -21,7 +24,10 @@ from objectfusion.baselines.grabcut import grabcut_segment
 from objectfusion.labelling.analytic_scene import AnalyticBox, look_at, raycast_view
 from objectfusion.labelling.config import LabellingConfig, SegmentationConfig
 from objectfusion.labelling.label_fusion import LabelState, bytes_per_surfel
-from objectfusion.labelling.labeller import LabelBox, SemanticLabeller
+from objectfusion.labelling.labeller import (
+    LabelBox, SemanticLabeller, map_target_geometries, resolve_observations, select_frame_surfels_per_box,
+)
+from objectfusion.labelling.label_fusion import fuse_observations
 from objectfusion.labelling.segmentation import class_palette, segment_render
 from surfels.camera import Intrinsics
 
@@ -44,7 +50,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0 = leave torch's default)")
-    ap.add_argument("--geometry", action="store_true", help="also compute per-target geometry every frame")
+    ap.add_argument("--geometry", action="store_true",
+                    help="also compute per-target geometry every frame (this view's and the whole map's)")
     args = ap.parse_args()
     if args.threads > 0:
         torch.set_num_threads(args.threads)
@@ -55,23 +62,41 @@ def main() -> None:
     views = [view] * args.frames
     n_surfels = max(int(v.index.max()) + 1 for v in views)
     state = LabelState.empty(n_surfels)
+    ref_state = LabelState.empty(n_surfels)
     positions = torch.from_numpy(np.zeros((n_surfels, 3), np.float32))
-    labeller = SemanticLabeller(LabellingConfig())
+    cfg = LabellingConfig()
+    labeller = SemanticLabeller(cfg)
+    ref_rng = np.random.default_rng(cfg.seed)
     seg_cfg = SegmentationConfig()
     t_label, t_seg, t_grab, ious, cpu_total, cpu_grab = [], [], [], [], [], []
+    t_ref, cpu_ref, thr_total, thr_ref = [], [], [], []
     rng = np.random.default_rng(0)
     for f, v in enumerate(views):
         valid = v.index >= 0
         positions[torch.from_numpy(v.index[valid])] = torch.from_numpy(v.vertex[valid])
         boxes = [LabelBox(x0, y0, x1, y1, c, 0.9, t) for (x0, y0, x1, y1, c, t) in v.boxes]
-        t0, c0 = time.perf_counter(), time.process_time()
+        t0, c0, h0 = time.perf_counter(), time.process_time(), time.thread_time()
         labeller.update(state, positions if args.geometry else None, v.index, v.vertex, boxes)
+        if args.geometry:  # whole-map target extents, as the pipeline refreshes them every processed frame
+            map_target_geometries(state, positions)
         t1 = time.perf_counter()
         cls, inst = segment_render(v.index, state, seg_cfg)
-        t2, c2 = time.perf_counter(), time.process_time()
+        t2, c2, h2 = time.perf_counter(), time.process_time(), time.thread_time()
+        # Per-box reference on its own state (same seed: the same decisions frame after frame).
+        t4, c4, h4 = time.perf_counter(), time.process_time(), time.thread_time()
+        sel = select_frame_surfels_per_box(v.index, v.vertex, [b.xyxy for b in boxes], cfg, ref_rng)
+        rows, labels, strengths, tids = resolve_observations(sel, boxes, cfg)
+        fuse_observations(ref_state, rows, labels, strengths, cfg, tids)
+        ref_cls, ref_inst = segment_render(v.index, ref_state, seg_cfg)
+        t_ref.append((time.perf_counter() - t4) * 1e3)
+        cpu_ref.append((time.process_time() - c4) * 1e3)
+        thr_ref.append((time.thread_time() - h4) * 1e3)
+        if not (np.array_equal(ref_cls, cls) and np.array_equal(ref_inst, inst)):
+            raise RuntimeError(f"frame {f}: batched labelling and the per-box reference disagree")
         t_label.append((t1 - t0) * 1e3)
         t_seg.append((t2 - t1) * 1e3)
         cpu_total.append((c2 - c0) * 1e3)
+        thr_total.append((h2 - h0) * 1e3)
         ious.append(np.mean([((v.instance_mask == t) & (inst == t)).sum() / max(1, ((v.instance_mask == t) | (inst == t)).sum())
                              for t in range(1, 11)]))
         if f < 3:  # GrabCut baseline on a textured colour rendering of the same view
@@ -91,6 +116,12 @@ def main() -> None:
     total = [a + b for a, b in zip(t_label, t_seg)]
     print(f"total         median {med(total):7.2f} ms/frame  (min {min(total):.2f}); target <= 15 ms")
     print(f"CPU time (process_time, robust to other load) labelling+segmentation median {med(cpu_total):7.2f} ms/frame")
+    # thread_time leaves out idle-spinning OpenMP / OpenBLAS helper threads woken by other code
+    print(f"CPU time of the calling thread (thread_time) labelling+segmentation median {med(thr_total):7.2f} ms/frame "
+          f"(min {min(thr_total):.2f}); per-box reference {med(thr_ref):.2f}")
+    print(f"per-box reference (Algorithm 3 one box at a time) median {med(t_ref):7.2f} ms/frame wall, "
+          f"{med(cpu_ref):.2f} ms CPU -> batched is {med(t_ref) / med(total):.1f}x (wall) / "
+          f"{med(cpu_ref) / med(cpu_total):.1f}x (CPU) faster, identical masks every frame")
     print(f"GrabCut baseline median {med(t_grab):7.2f} ms/frame wall, {med(cpu_grab):.2f} ms CPU -> labelling+segmentation "
           f"is {med(t_grab) / med(total):.1f}x (wall) / {med(cpu_grab) / med(cpu_total):.1f}x (CPU) faster")
     print(f"mean instance IoU over the 10 objects after the last frame: {ious[-1]:.3f}")

@@ -2,8 +2,10 @@
 
 Prints frames/s of SyntheticSequence (colour, depth, masks, boxes with visibility) with noise on
 and off, by random access (seq[i], one frame at a time) and by iteration (``for f in seq``, which
-overlaps frames on ``config.render_workers`` threads), and, as a baseline measured in the same run, the frames/s of the bare
-open3d ray cast of the same camera rays (the floor any ray-cast renderer pays).
+overlaps frames on ``config.render_workers`` threads), and, as the baseline, the bare open3d ray
+cast of the same camera rays (the floor any ray-cast renderer pays). On a shared machine the load
+changes within seconds, so the baseline is measured just before and just after every row and each
+row is compared with the mean of those two (wall-clock and CPU time both).
 
     .venv/bin/python bench/bench_synthetic.py [--preset multi] [--frames 60] [--width 640 --height 480]
 """
@@ -20,16 +22,13 @@ import open3d.core as o3c
 from objectfusion.synthetic import SyntheticSequence
 
 
-def _fps(fn, n: int) -> tuple[float, float]:
-    """(frames per wall-clock second, frames per CPU second of this process).
-
-    On a shared machine the wall-clock figure depends on other load; the CPU-time figure is the
-    rate one otherwise idle core would reach (the parallel parts only make it faster)."""
+def _seconds(fn, n: int) -> tuple[float, float]:
+    """(wall-clock seconds, CPU seconds of this process, all threads) per call of fn(i), i < n."""
     fn(0)  # warm-up
     t0, c0 = time.perf_counter(), time.process_time()
     for i in range(n):
         fn(i)
-    return n / (time.perf_counter() - t0), n / (time.process_time() - c0)
+    return (time.perf_counter() - t0) / n, (time.process_time() - c0) / n
 
 
 def main() -> None:
@@ -42,10 +41,17 @@ def main() -> None:
     a = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, load avg {os.getloadavg()[0]:.1f}")
     print(f"preset={a.preset} {a.width}x{a.height}, {a.frames} frames each")
+    seqs = {noise: SyntheticSequence(a.preset, frames=a.frames, seed=a.seed, noise=noise, width=a.width, height=a.height)
+            for noise in (True, False)}
+    r = seqs[True].renderer
+    rays = [o3c.Tensor.from_numpy(r.rays(seqs[True].poses[i])) for i in range(a.frames)]
+
+    def bare_cast():
+        return _seconds(lambda i: r._static_scene.cast_rays(rays[i]), a.frames)
+
     rows = []
-    for noise in (True, False):
-        seq = SyntheticSequence(a.preset, frames=a.frames, seed=a.seed, noise=noise, width=a.width, height=a.height)
-        rows.append((f"seq[i] noise={'on' if noise else 'off'}", _fps(lambda i: seq[i], a.frames)))
+    before = bare_cast()
+    for noise, seq in seqs.items():
         it = {}
 
         def step(i, seq=seq, it=it):
@@ -53,15 +59,18 @@ def main() -> None:
                 it["g"] = iter(seq)
             next(it["g"])
 
-        rows.append((f"iter   noise={'on' if noise else 'off'}", _fps(step, a.frames - 1)))
-    r = seq.renderer
-    rays = [r.rays(seq.poses[i]) for i in range(a.frames)]
-    base = _fps(lambda i: r._static_scene.cast_rays(o3c.Tensor.from_numpy(rays[i])), a.frames)
-    for name, (fps, cpu_fps) in rows:
-        print(f"{name:18s} {fps:7.1f} frames/s wall ({1000 / fps:6.1f} ms/frame, {base[0] / fps:4.1f}x the bare ray cast); "
-              f"{cpu_fps:6.1f} frames per CPU-second ({1000 / cpu_fps:6.1f} CPU-ms/frame)")
-    print(f"{'bare ray cast':18s} {base[0]:7.1f} frames/s wall ({1000 / base[0]:6.1f} ms/frame, baseline); "
-          f"{base[1]:6.1f} frames per CPU-second")
+        for name, fn, n in ((f"seq[i] noise={'on' if noise else 'off'}", lambda i, seq=seq: seq[i], a.frames),
+                            (f"iter   noise={'on' if noise else 'off'}", step, a.frames - 1)):
+            cost = _seconds(fn, n)
+            after = bare_cast()
+            base = tuple((x + y) / 2 for x, y in zip(before, after))
+            rows.append((name, cost, base))
+            before = after
+    for name, (wall, cpu), (bwall, bcpu) in rows:
+        print(f"{name:18s} {1 / wall:6.1f} frames/s wall ({1000 * wall:6.1f} ms/frame, {wall / bwall:4.2f}x the bare ray cast "
+              f"of {1000 * bwall:5.1f} ms); {1000 * cpu:6.1f} CPU-ms/frame ({cpu / bcpu:4.2f}x the cast's {1000 * bcpu:5.1f})")
+    walls = [b[0] for _, _, b in rows]
+    print(f"bare ray cast: {1 / max(walls):.1f} to {1 / min(walls):.1f} frames/s wall over the run")
 
 
 if __name__ == "__main__":

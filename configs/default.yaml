@@ -67,10 +67,11 @@ slam:
     confidence_sigma: 0.6
     # Surfel radius = sqrt(2) * z / f / |n_z|, capped at this multiple of sqrt(2) * z / f (EF: 2).
     radius_cap: 2.0
-    # Association: a model surfel matches a measurement when their depths along the ray differ by
-    # less than this. Metres (EF: 0.05 m... scaled with depth here, see assoc_depth_rel).
+    # Association: a model surfel matches a measurement when their camera-frame depths differ by
+    # less than assoc_depth_abs + assoc_depth_rel * z. Metres (EF uses a fixed 0.05 m; a depth-
+    # proportional tolerance follows the Kinect's noise, which grows with z).
     assoc_depth_abs: 0.01
-    # ... plus this fraction of the measured depth (Kinect noise grows with z). Unitless.
+    # Depth-proportional part of the association tolerance (fraction of the measured depth).
     assoc_depth_rel: 0.02
     # Association: maximum angle between the measured and the model normal. Degrees (EF: ~28.6).
     assoc_normal_angle_deg: 30.0
@@ -106,10 +107,12 @@ slam:
     # Number of pyramid levels (level 0 = full resolution, each next level halves width and
     # height).
     pyramid_levels: 3
-    # Gauss-Newton iterations per level, finest level first (ElasticFusion uses 10, 5, 4).
+    # Gauss-Newton iterations per level, indexed by level (level 0 = finest first; ElasticFusion:
+    # 10, 5, 4).
     iterations: [10, 5, 4]
-    # Finest level that is used: 0 = full resolution; 1 stops at half resolution (4x fewer pixels,
-    # faster).
+    # Finest level that is used: 0 = full resolution; 1 stops at half resolution (about 4x faster;
+    # the CPU preset is pyramid_levels=4, iterations=(10, 10, 5, 4), finest_level=1). Entries of
+    # `iterations` for levels finer than this are ignored.
     finest_level: 0
     # Use the photometric (RGB) term in addition to point-to-plane ICP.
     use_rgb: true

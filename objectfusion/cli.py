@@ -115,6 +115,32 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_view(args: argparse.Namespace) -> int:
+    from objectfusion.run_folder import RunFolderError
+    from objectfusion.viewer import serve
+
+    try:
+        serve(args.dir, host=args.host, port=args.port)
+    except RunFolderError as exc:
+        raise DatasetError(str(exc)) from None
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from objectfusion.export import export_run
+    from objectfusion.run_folder import RunFolderError
+
+    try:
+        written = export_run(args.dir, args.format, args.out)
+    except RunFolderError as exc:
+        raise DatasetError(str(exc)) from None
+    for path in written:
+        print(path)
+    return 0
+
+
 def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", action="append", metavar="FILE", help="YAML config file (repeatable; later wins)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
@@ -181,6 +207,23 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--json", action="store_true", help="print JSON")
     q.add_argument("--no-grabcut", action="store_true", help="skip the GrabCut baseline (slow)")
     q.set_defaults(func=_cmd_eval_run)
+
+    p = sub.add_parser("view", help="browse a run folder in the web viewer (viser)",
+                       description="Serve the run's surfel map, objects, trajectory and per-frame detections and "
+                                   "segmentation in a browser. Binds to 127.0.0.1 unless --host says otherwise.")
+    p.add_argument("dir", help="run folder written by objectfusion run")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8080, help="port (default 8080)")
+    p.set_defaults(func=_cmd_view)
+
+    p = sub.add_parser("export", help="export the labelled map as meshes and a labelled point cloud",
+                       description="Mesh the surfels (Poisson with the surfel normals, density- and distance-trimmed), "
+                                   "write a scene mesh with per-vertex colour, class and instance ids, one mesh per "
+                                   "object, objects.json, and a labelled point-cloud PLY of the raw surfels.")
+    p.add_argument("dir", help="run folder written by objectfusion run")
+    p.add_argument("--format", required=True, choices=["ply", "glb", "obj"], help="mesh file format")
+    p.add_argument("--out", required=True, help="output folder, or a file path ending in .FORMAT")
+    p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser("demo", help="the whole pipeline on the embedded synthetic scene, with metrics",
                        description="Generate the default synthetic scene (multi-object preset), run the pipeline with "

@@ -8,7 +8,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Optional
 
+import cv2
 import numpy as np
+import torch
 from tqdm import tqdm
 
 import detection
@@ -18,13 +20,15 @@ from surfels.trajectory import write_tum_trajectory
 from objectfusion import configuration
 from objectfusion.config import RunConfig
 from objectfusion.datasets import Dataset, DatasetError, open_dataset
-from objectfusion.labelling.segmentation import colorize
+from objectfusion.labelling.map_channels import label_state
+from objectfusion.labelling.segmentation import colorize, surfel_classes
 from objectfusion.outputs import JsonLinesWriter, atomic_write_json, atomic_write_png
 from objectfusion.pipeline import ObjectFusionPipeline, ProcessedFrame
 
 log = logging.getLogger(__name__)
 
 MAP_FILE = "map.surfels"
+THUMBNAIL_WIDTH = 160
 
 
 @dataclass
@@ -76,6 +80,13 @@ class _SegmentationWriter:
             self.dirs[s] = d
 
     def write(self, p: ProcessedFrame, color: Optional[np.ndarray]) -> None:
+        if color is not None:
+            # Small thumbnails for the viewer's frustums and playback panel.
+            thumbs = self.dirs[next(iter(self.dirs))].parents[1] / "thumbnails"
+            thumbs.mkdir(exist_ok=True)
+            h, w = color.shape[:2]
+            small = cv2.resize(color, (THUMBNAIL_WIDTH, max(1, round(h * THUMBNAIL_WIDTH / w))), interpolation=cv2.INTER_AREA)
+            cv2.imwrite(str(thumbs / f"{p.index:06d}.jpg"), cv2.cvtColor(small, cv2.COLOR_RGB2BGR))
         for s, d in self.dirs.items():
             cls, inst = p.class_masks[s], p.instance_masks[s]
             atomic_write_png(d / f"{p.index:06d}.png", cls)
@@ -122,6 +133,8 @@ def run(dataset_spec: str, out_dir: str | Path, config: RunConfig,
     ok = pipe.slam.tracking_ok
     write_tum_trajectory(out / "trajectory.txt", stamps[ok], poses[ok])
     if config.output.save_map:
+        if detector is not None:
+            _store_semantic_channels(pipe)
         save_map(pipe.slam.map, out / MAP_FILE, metadata={"dataset": str(dataset_spec)})
     if detector is not None:
         atomic_write_json(out / "objects.json", {"objects": pipe.objects()})
@@ -135,6 +148,7 @@ def run(dataset_spec: str, out_dir: str | Path, config: RunConfig,
         "tracking_failures": len(pipe.tracking_failures),
         "tracking_failure_frames": [{"index": i, "reason": r} for i, r in pipe.tracking_failures],
         "surfels": len(pipe.slam.map),
+        "intrinsics": dataset.intrinsics.to_dict(),
         "detector": config.detection.detector if detector is not None else "none",
         "processed_frames": len(pipe.timings.get("targets_ms", [])),
         "timings_ms": pipe.timing_summary(),
@@ -144,6 +158,20 @@ def run(dataset_spec: str, out_dir: str | Path, config: RunConfig,
 
     atomic_write_text(out / "config.yaml", configuration.dump_yaml(config))
     return RunResult(out, summary, pipe)
+
+
+def _store_semantic_channels(pipe: ObjectFusionPipeline) -> None:
+    """Write the per-surfel decision (class id or -1, target id or 0) as the map's
+    ``semantic_class`` / ``semantic_instance`` channels, so a saved map carries its labels in the
+    form the viewer and the exporter read, independent of the labeller's working channels."""
+    surfel_map = pipe.slam.map
+    state = label_state(surfel_map)
+    rows = torch.arange(len(surfel_map))
+    cls, inst = surfel_classes(state, rows, pipe.config.segmentation)
+    for name, values in (("semantic_class", cls.to(torch.int32) - 1), ("semantic_instance", inst.to(torch.int32))):
+        if not surfel_map.has_channel(name):
+            surfel_map.add_channel(name, None, torch.int32, 0)
+        surfel_map.channel(name)[:] = values.reshape(surfel_map.channel(name).shape)
 
 
 class _Null:

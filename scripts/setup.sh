@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Set up ObjectFusion in ./.venv on a fresh machine.
 #   bash scripts/setup.sh          the package and its runtime dependencies
-#   bash scripts/setup.sh --test   also what the test suite needs (pytest, evo, nbclient)
+#   bash scripts/setup.sh --test   also what the test suite needs (pytest, evo, nbclient, Chromium)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -30,6 +30,8 @@ PY=${PYTHON:-python3}
 .venv/bin/python -c "import torch" 2>/dev/null || .venv/bin/python -m pip install -q "torch==2.13.0"
 if [ "$with_test" = 1 ]; then
   .venv/bin/python -m pip install -q -e ".[test]"
+  # The viewer's browser test drives Debian's Chromium; never a downloaded browser.
+  { command -v chromium && command -v chromedriver; } >/dev/null 2>&1 || apt_install chromium chromium-driver
 else
   .venv/bin/python -m pip install -q -e .
 fi

@@ -4,5 +4,27 @@ Independent of the ``objectfusion`` and ``detection`` packages.
 """
 
 from surfels.camera import Intrinsics, RGBDFrame, backproject, project, transform_points
+from surfels.config import FusionConfig, MapConfig, RenderConfig, SLAMConfig
+from surfels.map import SurfelMap
+from surfels.map_io import load_map, save_map
+from surfels.render import render_index, render_map
+from surfels.slam import FrameResult, SurfelSLAM
 
-__all__ = ["Intrinsics", "RGBDFrame", "backproject", "project", "transform_points"]
+__all__ = [
+    "Intrinsics",
+    "RGBDFrame",
+    "backproject",
+    "project",
+    "transform_points",
+    "SurfelMap",
+    "render_map",
+    "render_index",
+    "save_map",
+    "load_map",
+    "SurfelSLAM",
+    "FrameResult",
+    "SLAMConfig",
+    "MapConfig",
+    "FusionConfig",
+    "RenderConfig",
+]

@@ -12,7 +12,7 @@ import pytest
 from objectfusion.cli import build_parser, main
 from surfels.trajectory import write_tum_trajectory
 
-COMMANDS = [["synth"], ["info"], ["run"], ["eval"], ["eval", "ate"], ["eval", "run"], ["demo"]]
+COMMANDS = [["synth"], ["info"], ["run"], ["eval"], ["eval", "ate"], ["eval", "run"], ["view"], ["export"], ["demo"]]
 
 
 @pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c))
@@ -25,7 +25,7 @@ def test_every_command_has_help(cmd, capsys):
 
 def test_parser_lists_the_commands():
     text = build_parser().format_help()
-    for name in ("synth", "info", "run", "eval", "demo"):
+    for name in ("synth", "info", "run", "eval", "view", "export", "demo"):
         assert name in text
 
 

@@ -151,3 +151,33 @@ def test_bad_label_raises():
     s = LabelState.empty(1)
     with pytest.raises(ValueError, match="labels"):
         fuse_observations(s, torch.tensor([0]), torch.tensor([81]), torch.tensor([0.5]), LabellingConfig())
+
+
+def test_fusion_through_strided_channel_views_matches_plain_state():
+    # The map hands out channels as views of wider, over-allocated buffers: the packed row
+    # gathers / writes must give the same state as plain tensors, and k = 3 (3-byte rows,
+    # not packable) the same as the generic path.
+    import numpy as np
+
+    cfg = LabellingConfig()
+    rng = np.random.default_rng(0)
+    for k in (4, 3):
+        n = 500
+        plain = LabelState.empty(n, k)
+        cap = torch.full((n + 100, k), EMPTY_ID, dtype=torch.uint8)
+        probs = torch.zeros((n + 100, k), dtype=torch.float16)
+        extra = [torch.zeros((n + 100, 1), dtype=d) for d in (torch.int32, torch.float16, torch.uint8, torch.float16)]
+        extra[1].fill_(1.0)
+        extra[2].fill_(EMPTY_ID)
+        viewed = LabelState(cap[:n], probs[:n], extra[0][:n], extra[1][:n], extra[2][:n], extra[3][:n])
+        for _ in range(8):
+            rows = torch.from_numpy(rng.choice(n, 200, replace=False))
+            lab = torch.from_numpy(rng.choice([1, 2, 5, BACKGROUND], 200))
+            a = torch.from_numpy(rng.uniform(0.3, 0.95, 200).astype(np.float32))
+            tid = torch.from_numpy(rng.integers(1, 4, 200))
+            for s in (plain, viewed):
+                fuse_observations(s, rows, lab, a, cfg, tid)
+        for name in ("ids", "probs", "instance", "lam", "top", "top_p"):
+            assert torch.equal(getattr(plain, name), getattr(viewed, name)), (k, name)
+        assert (cap[n:] == EMPTY_ID).all() and (probs[n:] == 0).all()  # nothing written past the view
+        assert (plain.top != EMPTY_ID).sum() > 300

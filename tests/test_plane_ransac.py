@@ -77,3 +77,36 @@ def test_no_dominant_plane_gives_none():
 def test_bad_shapes_raise():
     with pytest.raises(ValueError, match="pixel_uv"):
         fit_plane_border_seeded(np.zeros((10, 3)), np.zeros((9, 2)), (0, 0, 1, 1), RansacConfig(), np.random.default_rng())
+
+
+def test_batched_fit_equals_one_call_per_box():
+    from objectfusion.labelling.plane_ransac import fit_planes_border_seeded
+
+    view = raycast_view(K, look_at((0.0, -1.2, 1.0), (0, 0, 0.1)),
+                        [AnalyticBox((-0.3, -0.1, 0), (-0.1, 0.1, 0.25), 41, 1), AnalyticBox((0.1, -0.1, 0), (0.3, 0.1, 0.1), 73, 2)])
+    parts = [_box_points(view, b, m) for b in view.boxes for m in (4, 12)]
+    # plus a box too small for a plane search and one whose points hold no plane
+    rng = np.random.default_rng(1)
+    sphere = rng.normal(size=(300, 3))
+    sphere /= np.linalg.norm(sphere, axis=1, keepdims=True)
+    parts += [(parts[0][0][:5], parts[0][1][:5], None, parts[0][3]),
+              (sphere, rng.uniform(0, 100, size=(300, 2)), None, (0, 0, 100, 100))]
+    cfg = RansacConfig(distance_threshold_m=0.005)
+    one = [fit_plane_border_seeded(p, uv, box, cfg, np.random.default_rng(3 + i)) for i, (p, uv, _, box) in enumerate(parts)]
+    batch = []
+    for i, (p, uv, _, box) in enumerate(parts):  # same generator state per box as above
+        batch += fit_planes_border_seeded(p, uv, np.array([len(p)]), [box], cfg, np.random.default_rng(3 + i))
+    shared_rng_one = []
+    g = np.random.default_rng(11)
+    for p, uv, _, box in parts:
+        shared_rng_one.append(fit_plane_border_seeded(p, uv, box, cfg, g))
+    g = np.random.default_rng(11)
+    shared_batch = fit_planes_border_seeded(np.concatenate([p for p, *_ in parts]), np.concatenate([uv for _, uv, *_ in parts]),
+                                            np.array([len(p) for p, *_ in parts]), [box for *_, box in parts], cfg, g)
+    assert one[-1] is None and one[-2] is None and all(f is not None for f in one[:4])
+    for a, b in list(zip(one, batch)) + list(zip(shared_rng_one, shared_batch)):
+        assert (a is None) == (b is None)
+        if a is not None:
+            np.testing.assert_array_equal(a.inliers, b.inliers)
+            np.testing.assert_array_equal(a.normal, b.normal)
+            assert a.d == b.d

@@ -108,3 +108,38 @@ def test_segment_box_points_on_a_point_list():
                               radius_m=0.02)
     truth = view.instance_mask[v, u][sub] == tid
     assert (mask & truth).sum() / (mask | truth).sum() >= 0.95
+
+
+@pytest.mark.parametrize("selection", ["box_fit", "largest"])
+def test_frame_batched_selection_equals_the_per_box_reference(selection):
+    # The batched Algorithm 3 (all boxes at once) takes exactly the decisions of the per-box
+    # reference with the same generator, also for boxes cut by the image edge, tiny boxes and
+    # nested / overlapping boxes.
+    from objectfusion.labelling.config import ClusterConfig
+    from objectfusion.labelling.frame_selection import select_frame_surfels
+    from objectfusion.labelling.labeller import select_frame_surfels_per_box
+
+    cfg = LabellingConfig(box_shrink_px=1.0, cluster=ClusterConfig(selection=selection))
+    for view in _views([(0.0, -1.0, 0.9), (-0.4, -0.9, 0.8)]):
+        boxes = [b[:4] for b in view.boxes] + [(-5.0, -5.0, 60.0, 50.0), (10.0, 10.0, 11.5, 11.5),
+                                               (100.5, 50.2, 300.7, 200.1)]
+        fast = select_frame_surfels(view.index, view.vertex, boxes, cfg, np.random.default_rng(7))
+        ref = select_frame_surfels_per_box(view.index, view.vertex, boxes, cfg, np.random.default_rng(7))
+        assert fast.is_object.any() and (~fast.is_object).any()
+        for b in range(len(boxes)):
+            for got, want in zip(fast.box_rows(b), ref.box_rows(b)):
+                np.testing.assert_array_equal(got, want)
+            p, q = fast.planes[b], ref.planes[b]
+            assert (p is None) == (q is None)
+            if p is not None:
+                np.testing.assert_array_equal(p.inliers, q.inliers)
+                np.testing.assert_array_equal(p.normal, q.normal)
+
+
+def test_half_threshold_compare_matches_numpy_on_every_float16():
+    from objectfusion.labelling.segmentation import _at_least
+
+    every = np.arange(65536, dtype=np.uint32).astype(np.uint16).view(np.float16)
+    with np.errstate(invalid="ignore"):
+        for t in (0.5, 0.3, 1e-5, 0.999, 1.0, 0.0, -0.1, 1e-8):
+            np.testing.assert_array_equal(_at_least(every, t), every >= t)

@@ -15,6 +15,7 @@ from surfels.trajectory import read_tum_trajectory
 from objectfusion.synthetic import PRESETS, GroundTruthLabels, SyntheticConfig, SyntheticSequence, write_sequence
 from objectfusion.synthetic.config import DepthNoiseConfig, TrajectoryConfig
 from objectfusion.synthetic.noise import axial_sigma, depth_edges, noisy_depth
+from objectfusion.synthetic.renderer import _transform_rays
 from objectfusion.synthetic.trajectory import camera_path, path_speeds
 
 SMALL = dict(width=160, height=120)
@@ -288,3 +289,72 @@ def test_ground_truth_reader_names_the_bad_line(tmp_path):
     gt = GroundTruthLabels(out)
     with pytest.raises(FileNotFoundError, match="000001.png"):
         gt.class_mask(1)
+
+
+@pytest.mark.parametrize("preset", ["multi", "moving"])
+def test_unoccluded_counts_match_brute_force_on_every_object(preset):
+    # the renderer casts visibility rays only inside each object's projected 3D box hull and in
+    # front of its far side; the object alone, tested over the whole image, must give the same count
+    seq = SyntheticSequence(preset, frames=60, seed=2, **SMALL)
+    checked = 0
+    for i in (0, 30, 59):
+        f = seq[i]
+        rays = seq.renderer.rays(f.gt_pose)
+        for b in f.extras["boxes"]:
+            if b["instance_id"] in f.extras["object_poses"]:  # the obstacle's scene is in its own frame
+                rays = _transform_rays(rays, np.linalg.inv(f.extras["object_poses"][b["instance_id"]]))
+            alone = seq.renderer._object_scenes[b["instance_id"]].test_occlusions(
+                o3c.Tensor.from_numpy(np.ascontiguousarray(rays, np.float32))).numpy()
+            assert int(alone.sum()) == b["unoccluded_pixels"]
+            assert b["visible_pixels"] <= b["unoccluded_pixels"]
+            rays = seq.renderer.rays(f.gt_pose)
+            checked += 1
+    assert checked >= 6
+
+
+def test_parallel_strips_give_the_same_frames_as_one_thread():
+    one = SyntheticConfig()
+    one.threads = 1
+    a = SyntheticSequence("moving", frames=20, seed=1, config=one, **SMALL)
+    b = SyntheticSequence("moving", frames=20, seed=1, **SMALL)
+    for i in (3, 17):
+        assert _frames_equal(a[i], b[i])
+
+
+def test_wrapped_texture_reads_equal_a_periodic_tile():
+    from objectfusion.synthetic.texture import ProceduralTexture
+
+    seq = SyntheticSequence("single", frames=2, seed=0, **SMALL)
+    tex = seq.renderer.texture
+    assert isinstance(tex, ProceduralTexture)
+    rng = np.random.default_rng(0)
+    u = rng.uniform(-3000, 3000, (40, 50)).astype(np.float32)
+    v = rng.uniform(-3000, 3000, (40, 50)).astype(np.float32)
+    got = tex._sample(tex._fine_padded, u.copy(), v.copy())
+    ref = cv2.remap(tex.fine, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    assert np.allclose(got, ref, atol=2e-3)
+    # and by hand: texel centres read back the tile exactly, one period away in both directions
+    iu, iv = rng.integers(0, tex.size, 100), rng.integers(0, tex.size, 100)
+    shifted = tex._sample(tex._fine_padded, (iu + 3.0 * tex.size).astype(np.float32)[None],
+                          (iv - 2.0 * tex.size).astype(np.float32)[None])
+    assert np.allclose(shifted[0], tex.fine[iv, iu], atol=1e-6)
+
+
+def test_colour_noise_pool_has_configured_sigma_and_saturates():
+    from objectfusion.synthetic.noise import QuantisedGaussianPool, noisy_color
+
+    pool = QuantisedGaussianPool(np.random.default_rng(0), 300_000, 1.5)
+    assert pool.samples.dtype == np.int8
+    assert pool.samples.std() == pytest.approx(np.sqrt(1.5**2 + 1 / 12), rel=0.03)  # rounding adds 1/12 level^2
+    assert abs(pool.samples.mean()) < 0.01
+    color = np.full((100, 100, 3), 128, np.uint8)
+    color[:50] = 0
+    color[50:60] = 255
+    out = noisy_color(color, 1.5, np.random.default_rng(1), pool)
+    assert out.dtype == np.uint8
+    d = out[60:].astype(int) - 128
+    assert d.std() == pytest.approx(np.sqrt(1.5**2 + 1 / 12), rel=0.1)
+    assert out[:50].min() == 0 and (out[:50] > 0).any()  # clipped at 0, not wrapped to 255
+    assert out[50:60].max() == 255 and (out[50:60] < 255).any()
+    with pytest.raises(ValueError, match="sigma"):
+        noisy_color(color, 2.0, np.random.default_rng(1), pool)

@@ -26,14 +26,14 @@ def test_scores_follow_reward_and_punish_by_hand():
     out0 = m.update([det(box, 0.8)], depth, T, INTR, 0)
     assert out0 == [] and len(m) == 1 and m.targets[0].score == pytest.approx(0.8)  # Map_global = boxes
     out1 = m.update([det(box, 0.8)], depth, T, INTR, 4)
-    assert [b.target_id for b in out1] == [0]
+    assert [b.target_id for b in out1] == [1]
     assert out1[0].score == pytest.approx(1.06 * 0.8)  # reward with Map_slam: 1.06 (0.8 + 0.8) / 2
     out2 = m.update([det(box, 0.8)], depth, T, INTR, 8)
     assert out2[0].score == pytest.approx(1.06 * (0.848 + 0.8) / 2)
     np.testing.assert_allclose(out2[0].xywh, box, atol=1e-6)  # the prediction of a static view is exact
     out3 = m.update([], depth, T, INTR, 12)
     assert out3[0].score == pytest.approx(1.06 * (0.848 + 0.8) / 2 * 0.94)  # SLAM-only: punished
-    t = m.target(0)
+    t = m.target(1)
     assert t.n_confirmations == 2 and t.last_seen == 12
     np.testing.assert_allclose(t.center_w, [0.0, 0.0, 1.5], atol=0.01)
 
@@ -66,7 +66,7 @@ def test_label_mismatch_makes_a_new_target():
 
 def test_target_leaving_and_reentering_the_view_keeps_its_id():
     """Camera pans 0 -> 50 -> 0 degrees (card leaves the ~62 degree view and comes back); the card is
-    detected whenever it is fully in view. Its target keeps id 0 and re-enters at the right place."""
+    detected whenever it is fully in view. Its target keeps id 1 and re-enters at the right place."""
     m = GlobalTargetMap(TargetMapConfig(min_confirmations=1))
     angles = list(range(0, 55, 5)) + list(range(50, -5, -5))
     seen_out, ids_back, boxes_back = False, [], []
@@ -84,7 +84,7 @@ def test_target_leaving_and_reentering_the_view_keeps_its_id():
         elif seen_out and dets:
             ids_back += [b.target_id for b in out]
             boxes_back.append((out[0].xywh, box))
-    assert seen_out and ids_back and set(ids_back) == {0} and len(m) == 1
+    assert seen_out and ids_back and set(ids_back) == {1} and len(m) == 1
     np.testing.assert_allclose(boxes_back[-1][0], boxes_back[-1][1], atol=2.0)
 
 
@@ -94,18 +94,18 @@ def test_set_geometry_projects_the_3d_box():
     m.update([det(card_box(INTR, T0))], card_scene(INTR, T0), T0, INTR, 0)
     T1 = yaw(90.0)  # look away: the target goes to Map_tmp
     assert m.update([], card_scene(INTR, T1), T1, INTR, 1) == []
-    m.set_geometry(0, center_w=[0.0, 0.0, 1.5], extent=[0.4, 0.3, 0.0], n_surfels=1234)
+    m.set_geometry(1, center_w=[0.0, 0.0, 1.5], extent=[0.4, 0.3, 0.0], n_surfels=1234)
     T2 = translation((0.1, 0.05, 0.0))
     out = m.update([], card_scene(INTR, T2), T2, INTR, 2)  # back in view through the 3D box (step 1)
     expect, _, ok = project_3d_boxes(np.array([[0, 0, 1.5]]), np.array([[0.4, 0.3, 0.0]]), T2, INTR, 0.1)
-    assert ok[0] and len(out) == 1 and out[0].target_id == 0
+    assert ok[0] and len(out) == 1 and out[0].target_id == 1
     np.testing.assert_allclose(out[0].xywh, expect[0], atol=1e-6)
     np.testing.assert_allclose(out[0].xywh, card_box(INTR, T2), atol=1.0)
-    assert m.target(0).n_surfels == 1234
+    assert m.target(1).n_surfels == 1234
     with pytest.raises(KeyError, match="no target with id 7"):
         m.set_geometry(7, [0, 0, 1], None, 0)
     with pytest.raises(ValueError, match="center_w"):
-        m.set_geometry(0, [0, 0], None, 0)
+        m.set_geometry(1, [0, 0], None, 0)
 
 
 def test_box_over_a_depth_hole_is_handled():
@@ -137,7 +137,7 @@ def test_occluded_target_is_kept_but_not_reported_or_punished():
     assert m.update([], blocked, T, INTR, 1) == []
     assert len(m) == 1 and m.targets[0].score == pytest.approx(0.9)
     out = m.update([det(box)], card_scene(INTR, T), T, INTR, 2)
-    assert [b.target_id for b in out] == [0]
+    assert [b.target_id for b in out] == [1]
 
 
 def test_bad_inputs_are_named():
@@ -158,7 +158,7 @@ def test_unconfirmed_target_stops_being_reported_but_stays_in_the_map():
     reported = [len(m.update([], depth, T, INTR, k)) for k in range(4, 8)]
     assert reported == [1, 1, 0, 0]  # missed twice: bridged; a third time: no longer reported
     assert len(m) == 1 and m.targets[0].score > 0.5
-    assert [b.target_id for b in m.update([det(box)], depth, T, INTR, 8)] == [0]  # confirmed again
+    assert [b.target_id for b in m.update([det(box)], depth, T, INTR, 8)] == [1]  # confirmed again
 
 
 def test_target_that_moved_away_is_not_reported():

@@ -59,14 +59,18 @@ product of eq. 16, followed by the normalisation (the constant Z of eq. 16). Whi
 - ``"old"``: the surfel's label before the update ("the probability increases [on a match] and vice
   versa" read literally about the history label): a mismatch weakens the history label.
 
-Everything is vectorised over the updated surfels (torch index ops); rows passed to one call
-must be unique.
+Everything is vectorised over the updated surfels (numpy on the gathered rows, see
+``fuse_observations``); rows passed to one call must be unique. Explicit entries are stored by
+decreasing probability; entries of exactly equal probability keep their slot order (a stable
+sort), so which of two equally probable labels is folded into the rest when a surfel has seen
+more than k labels is deterministic.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from detection.vocabulary import COCO80
@@ -172,6 +176,59 @@ def current_labels(ids: torch.Tensor, probs: torch.Tensor) -> tuple[torch.Tensor
     return torch.where(has, label, torch.full_like(label, -1)), torch.where(has, best_p, u)
 
 
+def _col_sum(x: np.ndarray) -> np.ndarray:
+    """Sum over the first axis of (n, M) float32 (one row per explicit slot) with four interleaved
+    accumulators (row i into accumulator i mod 4, then ((a0 + a1) + a2) + a3): the association
+    torch's CPU row sum uses for short rows, so this numpy port reproduces the earlier torch
+    implementation bit for bit. Slots are kept as rows (n, M): numpy reductions over a short last
+    axis cost ~10x more than these n - 1 vector additions."""
+    acc = []
+    for j in range(min(4, len(x))):
+        t = x[j]
+        for i in range(j + 4, len(x), 4):
+            t = t + x[i]
+        acc.append(t)
+    out = acc[0]
+    for t in acc[1:]:
+        out = out + t
+    return out
+
+
+def _packed(arr: np.ndarray) -> np.ndarray | None:
+    """(N,) view of an (N, w) array with one unsigned integer per row (w x itemsize of 1, 2, 4 or
+    8 bytes, rows contiguous), or None. Fancy indexing of whole rows of a 2-D array goes through
+    numpy's per-row subspace loop (~10x slower than 1-D indexing of 28 k rows)."""
+    if arr.ndim != 2:
+        return None
+    nbytes = arr.shape[1] * arr.itemsize
+    if nbytes not in (1, 2, 4, 8) or arr.strides[1] != arr.itemsize or (arr.shape[0] > 1 and arr.strides[0] % nbytes):
+        return None
+    return arr.view(np.dtype(f"u{nbytes}"))[:, 0]
+
+
+def _take_rows(arr: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """arr[rows] for an (N, w) array, through the packed 1-D view when there is one."""
+    flat = _packed(arr)
+    if flat is None:
+        return arr[rows]
+    return flat[rows].view(arr.dtype).reshape(len(rows), arr.shape[1])
+
+
+def _put_rows(arr: np.ndarray, rows: np.ndarray, value: np.ndarray) -> None:
+    """arr[rows] = value (cast to arr's dtype), through the packed 1-D view when there is one."""
+    value = np.ascontiguousarray(value, dtype=arr.dtype).reshape(len(rows), arr.shape[1])
+    flat = _packed(arr)
+    if flat is None:
+        arr[rows] = value
+    else:
+        flat[rows] = value.view(flat.dtype)[:, 0]
+
+
+def _host(t: torch.Tensor) -> np.ndarray | None:
+    """Zero-copy numpy view of a CPU tensor (writes go through), None for other devices."""
+    return t.detach().numpy() if t.device.type == "cpu" else None
+
+
 def fuse_observations(
     state: LabelState,
     rows: torch.Tensor,
@@ -190,80 +247,111 @@ def fuse_observations(
     instance_ids: (M,) int target id per row (used where the observed label is a class and the
                   posterior agrees with it; a surfel whose posterior becomes background loses its
                   instance), or None to leave instances alone.
+
+    torch tensors or numpy arrays. The arithmetic runs in numpy float32 on the M gathered rows
+    (single-threaded: torch's intra-op threads cost far more than they save on a few 10 k rows);
+    a CPU state is read and written in place through numpy views, another device's rows are
+    copied over and back.
     """
-    if rows.numel() == 0:
+    rows_np = _as_np(rows).astype(np.int64, copy=False).reshape(-1)
+    if rows_np.size == 0:
         return
-    rows = rows.long()
-    c = labels.long()
+    c = _as_np(labels).astype(np.int64, copy=False).reshape(-1)
     if bool(((c < 0) | (c >= NUM_LABELS)).any()):
         raise ValueError(f"fuse_observations: labels must lie in 0..{NUM_LABELS - 1}")
-    a = strengths.float().clamp(1e-6, 1.0 - 1e-6)
-    b = (1.0 - a) / (NUM_LABELS - 1)
-    floor = cfg.probability_floor
+    f32 = np.float32
+    a = np.clip(_as_np(strengths).astype(f32, copy=False).reshape(-1), f32(1e-6), f32(1.0 - 1e-6))
+    b = (f32(1.0) - a) / f32(NUM_LABELS - 1)
+    floor = f32(cfg.probability_floor)
+    views = [_host(t) for t in (state.ids, state.probs, state.lam, state.top, state.top_p, state.instance)]
+    on_host = all(v is not None for v in views)
+    if on_host:
+        ids_all, probs_all, lam_all, top_all, _, inst_all = views
+        gather = lambda arr: _take_rows(arr, rows_np)  # noqa: E731
+    else:
+        rows_dev = torch.from_numpy(rows_np).to(state.ids.device)
+        gather = lambda t: t[rows_dev].cpu().numpy()  # noqa: E731
+        ids_all, probs_all, lam_all, top_all, _, inst_all = (
+            state.ids, state.probs, state.lam, state.top, state.top_p, state.instance)
 
-    ids = state.ids[rows].long()  # (M, k); empty slots hold id 255 and probability 0
+    # Slots as rows: (k, M) arrays, so that every per-surfel reduction is a few vector ops.
+    ids = np.ascontiguousarray(gather(ids_all).T, dtype=np.int64)  # (k, M); empty slots hold id 255 and probability 0
     valid = ids != EMPTY_ID
-    p = state.probs[rows].float()
-    n_rest = (NUM_LABELS - valid.sum(dim=1)).float()
-    rest = torch.maximum(1.0 - p.sum(dim=1), floor * n_rest)
-    u = rest / n_rest.clamp(min=1.0)
+    p = np.ascontiguousarray(gather(probs_all).T, dtype=f32)
+    n_rest = (NUM_LABELS - valid.sum(axis=0)).astype(f32)
+    rest = np.maximum(f32(1.0) - _col_sum(p), floor * n_rest)
+    u = rest / np.maximum(n_rest, f32(1.0))
 
     # The surfel's label before this frame (-1: none), for eq. 18 (cached by the last update).
-    old_label = state.top.view(-1)[rows].long()
-    old_label = torch.where(old_label == EMPTY_ID, torch.full_like(old_label, -1), old_label)
+    old_label = gather(top_all).reshape(-1).astype(np.int64)
+    old_label[old_label == EMPTY_ID] = -1
 
     # eq. 16: prior x likelihood (explicit entries, the new entry for c, and the uniform rest).
-    match = ids == c[:, None]
-    has_c = match.any(dim=1)
-    p_new = p * torch.where(match, a[:, None], b[:, None])
-    u_c = torch.where(has_c, torch.zeros_like(u), u)  # prior of c when it is not explicit yet
+    match = ids == c
+    has_c = match.any(axis=0)
+    p_new = p * np.where(match, a, b)
+    u_c = np.where(has_c, f32(0.0), u)  # prior of c when it is not explicit yet
     cand = u_c * a
-    rest_new = (rest - u_c).clamp(min=0.0) * b
+    rest_new = np.maximum(rest - u_c, f32(0.0)) * b
 
     # eq. 18: lambda grows on a label match, shrinks on a mismatch, unchanged without history.
-    lam = state.lam.view(-1)[rows].float()
-    factor = torch.where(old_label == c, 1.0 + cfg.theta_lambda, 1.0 - cfg.theta_lambda)
-    lam = torch.where(old_label >= 0, lam * factor, lam).clamp(cfg.lambda_min, cfg.lambda_max)
+    lam = gather(lam_all).reshape(-1).astype(f32)
+    factor = np.where(old_label == c, f32(1.0 + cfg.theta_lambda), f32(1.0 - cfg.theta_lambda))
+    lam = np.clip(np.where(old_label >= 0, lam * factor, lam), f32(cfg.lambda_min), f32(cfg.lambda_max))
 
     # eq. 17: scale the target label's probability by lambda (normalised below).
     if cfg.lambda_target == "new":
-        p_new = torch.where(match, p_new * lam[:, None], p_new)
+        p_new = np.where(match, p_new * lam, p_new)
         cand = cand * lam
     elif cfg.lambda_target == "old":
-        p_new = torch.where(ids == old_label[:, None], p_new * lam[:, None], p_new)
+        p_new = np.where(ids == old_label, p_new * lam, p_new)
     else:
         raise ValueError(f"LabellingConfig.lambda_target: expected 'new' or 'old', got {cfg.lambda_target!r}")
 
-    # Keep the k most probable explicit entries; the dropped one joins the uniform rest.
+    # Keep the k most probable explicit entries, sorted by decreasing probability (ties keep slot
+    # order); the dropped one joins the uniform rest.
     k = state.top_k
-    all_p = torch.cat([p_new, cand[:, None]], dim=1)
-    all_ids = torch.cat([ids, torch.where(has_c, torch.full_like(c, EMPTY_ID), c)[:, None]], dim=1)
-    kept_p, slot = all_p.topk(k, dim=1)
-    kept_ids = all_ids.gather(1, slot)
-    rest_final = rest_new + (all_p.sum(dim=1) - kept_p.sum(dim=1))
+    all_p = np.concatenate([p_new, cand[None]], axis=0)
+    all_ids = np.concatenate([ids, np.where(has_c, EMPTY_ID, c)[None]], axis=0)
+    slot = np.ascontiguousarray(np.argsort(-all_p.T, axis=1, kind="stable")[:, :k].T)
+    kept_p = np.take_along_axis(all_p, slot, axis=0)
+    kept_ids = np.take_along_axis(all_ids, slot, axis=0)
+    rest_final = rest_new + (_col_sum(all_p) - _col_sum(kept_p))
 
     # Normalise (the constant Z), flooring every label so no surfel is locked for ever.
     kept_valid = kept_ids != EMPTY_ID
-    n_rest_new = (NUM_LABELS - kept_valid.sum(dim=1)).float()
-    z = kept_p.sum(dim=1) + rest_final
-    kept_p = torch.where(kept_valid, (kept_p / z[:, None]).clamp(min=floor), torch.zeros_like(kept_p))
-    rest_final = torch.maximum(rest_final / z, floor * n_rest_new)
-    kept_p = kept_p / (kept_p.sum(dim=1) + rest_final)[:, None]
+    n_rest_new = (NUM_LABELS - kept_valid.sum(axis=0)).astype(f32)
+    z = _col_sum(kept_p) + rest_final
+    kept_p = np.where(kept_valid, np.maximum(kept_p / z, floor), f32(0.0))
+    rest_final = np.maximum(rest_final / z, floor * n_rest_new)
+    kept_p = kept_p / (_col_sum(kept_p) + rest_final)
 
-    # Cache the most probable label: the best explicit entry if it beats the uniform share.
-    best_p, best_slot = kept_p.max(dim=1)
-    u_new = rest_final / (kept_p.sum(dim=1) + rest_final) / n_rest_new.clamp(min=1.0)
-    top = torch.where(best_p > u_new, kept_ids.gather(1, best_slot[:, None])[:, 0], torch.full_like(c, EMPTY_ID))
+    # Cache the most probable label (first maximal slot): the best explicit entry if it beats the
+    # uniform share.
+    best_p, best_id = kept_p[0], kept_ids[0]
+    for j in range(1, k):
+        better = kept_p[j] > best_p
+        best_p = np.where(better, kept_p[j], best_p)
+        best_id = np.where(better, kept_ids[j], best_id)
+    u_new = rest_final / (_col_sum(kept_p) + rest_final) / np.maximum(n_rest_new, f32(1.0))
+    top = np.where(best_p > u_new, best_id, EMPTY_ID)
+    top_p = np.where(top != EMPTY_ID, best_p, f32(0.0))
 
-    state.ids[rows] = kept_ids.to(torch.uint8)
-    state.probs[rows] = kept_p.to(state.probs.dtype)
-    state.lam.view(-1)[rows] = lam.to(state.lam.dtype)
-    state.top.view(-1)[rows] = top.to(torch.uint8)
-    state.top_p.view(-1)[rows] = torch.where(top != EMPTY_ID, best_p, torch.zeros_like(best_p)).to(state.top_p.dtype)
-
+    out = {"ids": np.ascontiguousarray(kept_ids.T, dtype=np.uint8), "probs": np.ascontiguousarray(kept_p.T, dtype=np.float16), "lam": lam[:, None], "top": top[:, None].astype(np.uint8),
+           "top_p": top_p[:, None]}
     if instance_ids is not None:
-        inst = state.instance.view(-1)[rows]
-        tid = instance_ids.to(inst.dtype)
-        inst = torch.where((c < BACKGROUND) & (top == c), tid, inst)
-        inst = torch.where(top == BACKGROUND, torch.zeros_like(inst), inst)
-        state.instance.view(-1)[rows] = inst
+        inst = gather(inst_all).reshape(-1)
+        tid = _as_np(instance_ids).reshape(-1).astype(inst.dtype)
+        inst = np.where((c < BACKGROUND) & (top == c), tid, inst)
+        out["instance"] = np.where(top == BACKGROUND, 0, inst)[:, None]
+    for name, value in out.items():
+        target = getattr(state, name)
+        if on_host:
+            _put_rows(_host(target), rows_np, value)
+        else:
+            target[rows_dev] = torch.from_numpy(value).to(target.device, target.dtype)
+
+
+def _as_np(x) -> np.ndarray:
+    """numpy array of a tensor (copied to the host if needed) or array-like."""
+    return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)

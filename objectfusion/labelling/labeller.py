@@ -9,8 +9,12 @@ evidence (eq. 16-18 in ``label_fusion``).
 Speed: RANSAC and clustering run on a regular sample grid over the box (at most
 ``max_samples_per_box`` samples); every other pixel of the box inherits the decision of the grid
 sample of its cell when its surfel lies within ``inherit_radius_factor`` x the cluster radius of
-that sample's surfel (otherwise it is left alone this frame). All steps are vectorised over pixels
-and surfels; the only Python loop is over the boxes.
+that sample's surfel (otherwise it is left alone this frame). ``select_box_surfels`` does this for
+one box (the readable reference); ``SemanticLabeller.update`` runs the same decisions for all boxes
+of the frame at once (``frame_selection.select_frame_surfels``), resolves the boxes' overlaps with
+one sort and fuses in numpy: the per-frame cost is then a fixed ~100 numpy calls plus work
+proportional to the samples and box pixels, instead of ~100 calls per box, and it does not depend
+on torch's intra-op thread count (small torch ops on 2 threads cost 4-8x more CPU here).
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import torch
 from objectfusion.labelling.clustering import box_fit_cluster_mask, largest_cluster_mask
 from objectfusion.labelling.config import LabellingConfig
 from objectfusion.labelling.label_fusion import BACKGROUND, NUM_CLASSES, LabelState, fuse_observations
+from objectfusion.labelling.frame_selection import FrameSelection, select_frame_surfels
 from objectfusion.labelling.plane_ransac import PlaneFit, fit_plane_border_seeded
 
 
@@ -228,6 +233,24 @@ def select_box_surfels(index: np.ndarray, vertex: np.ndarray, box_xyxy, cfg: Lab
     return BoxSelection(object_rows, background_rows, plane)
 
 
+def select_frame_surfels_per_box(index: np.ndarray, vertex: np.ndarray, boxes_xyxy: Sequence, cfg: LabellingConfig,
+                                 rng: np.random.Generator) -> FrameSelection:
+    """``frame_selection.select_frame_surfels`` computed box after box with ``select_box_surfels``:
+    the readable reference of the batched version (same result for the same generator state),
+    and the path for clustering backends other than scipy."""
+    rows, box, is_obj, planes = [], [], [], []
+    for b, xyxy in enumerate(boxes_xyxy):
+        sel = select_box_surfels(index, vertex, xyxy, cfg, rng, unique=False)
+        planes.append(sel.plane)
+        for r, o in ((sel.object_rows, True), (sel.background_rows, False)):
+            rows.append(np.asarray(r, dtype=np.int64))
+            box.append(np.full(len(r), b, dtype=np.int64))
+            is_obj.append(np.full(len(r), o))
+    if not rows:
+        return FrameSelection(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, bool), planes)
+    return FrameSelection(np.concatenate(rows), np.concatenate(box), np.concatenate(is_obj), planes)
+
+
 @dataclass
 class TargetGeometry:
     """3D extent of one target from its labelled surfels (world frame, metres).
@@ -249,55 +272,76 @@ class TargetGeometry:
     n_surfels: int
 
 
-def target_geometries(positions: torch.Tensor, target_of: torch.Tensor, class_of: dict[int, int] | None = None,
-                      ) -> list[TargetGeometry]:
-    """Geometry per target from surfel positions (N, 3) and their target id (N,) (0 = none),
-    vectorised over surfels (segment reductions; a loop over the few targets for the 3x3 eigen
-    problems). ``class_of`` maps target id -> class id (-1 when absent)."""
-    keep = target_of > 0
-    if not bool(keep.any()):
+def _np(x) -> np.ndarray:
+    return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+
+
+def _segment_reduce(values: np.ndarray, order: np.ndarray, starts: np.ndarray, ufunc) -> np.ndarray:
+    """Per segment reduction of (N, 3) values whose rows ``order`` are grouped by segment."""
+    return ufunc.reduceat(values[order], starts, axis=0)
+
+
+def target_geometries(positions, target_of, class_of: dict[int, int] | None = None) -> list[TargetGeometry]:
+    """Geometry per target from surfel positions (N, 3) and their target id (N,) (0 = none)
+    (torch or numpy), vectorised over surfels in numpy (segment reductions after one sort of the
+    target ids; one batched 3x3 eigen problem per target). ``class_of`` maps target id -> class
+    id (-1 when absent). OBB axes are eigenvectors: their signs are arbitrary."""
+    tid_all = _np(target_of).reshape(-1)
+    keep = tid_all > 0
+    if not keep.any():
         return []
-    pos = positions[keep].double()
-    tids, inv = torch.unique(target_of[keep].long(), return_inverse=True)
-    t = len(tids)
-    cnt = torch.bincount(inv, minlength=t).double()
-    mean = torch.zeros(t, 3, dtype=torch.float64).index_add_(0, inv, pos) / cnt[:, None]
-    lo = torch.full((t, 3), math.inf, dtype=torch.float64).scatter_reduce(0, inv[:, None].expand(-1, 3), pos, "amin")
-    hi = torch.full((t, 3), -math.inf, dtype=torch.float64).scatter_reduce(0, inv[:, None].expand(-1, 3), pos, "amax")
+    pos = _np(positions)[keep].astype(np.float64)
+    tid = tid_all[keep].astype(np.int64)
+    order = np.argsort(tid, kind="stable")
+    tid_sorted = tid[order]
+    starts = np.flatnonzero(np.r_[True, tid_sorted[1:] != tid_sorted[:-1]])
+    tids = tid_sorted[starts]
+    inv = np.empty(len(tid), dtype=np.int64)
+    inv[order] = np.repeat(np.arange(len(tids)), np.diff(np.r_[starts, len(tid)]))
+    cnt = np.bincount(inv).astype(np.float64)
+    mean = np.stack([np.bincount(inv, weights=pos[:, j]) for j in range(3)], axis=1) / cnt[:, None]
+    lo = _segment_reduce(pos, order, starts, np.minimum)
+    hi = _segment_reduce(pos, order, starts, np.maximum)
     centred = pos - mean[inv]
-    cov = torch.zeros(t, 3, 3, dtype=torch.float64).index_add_(0, inv, centred[:, :, None] * centred[:, None, :])
-    _, axes = torch.linalg.eigh(cov / cnt[:, None, None])  # (T, 3, 3), columns = axes
-    proj = torch.einsum("nj,njk->nk", centred, axes[inv])
-    plo = torch.full((t, 3), math.inf, dtype=torch.float64).scatter_reduce(0, inv[:, None].expand(-1, 3), proj, "amin")
-    phi = torch.full((t, 3), -math.inf, dtype=torch.float64).scatter_reduce(0, inv[:, None].expand(-1, 3), proj, "amax")
-    obb_c = mean + torch.einsum("tjk,tk->tj", axes, (plo + phi) / 2)
+    cov = np.empty((len(tids), 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            cov[:, i, j] = cov[:, j, i] = np.bincount(inv, weights=centred[:, i] * centred[:, j])
+    _, axes = np.linalg.eigh(cov / cnt[:, None, None])  # (T, 3, 3), columns = axes
+    ax = axes[inv]
+    proj = centred[:, 0, None] * ax[:, 0] + centred[:, 1, None] * ax[:, 1] + centred[:, 2, None] * ax[:, 2]
+    plo = _segment_reduce(proj, order, starts, np.minimum)
+    phi = _segment_reduce(proj, order, starts, np.maximum)
+    obb_c = mean + np.einsum("tjk,tk->tj", axes, (plo + phi) / 2)
     out = []
-    for i, tid in enumerate(tids.tolist()):
+    for i, t in enumerate(tids.tolist()):
         out.append(TargetGeometry(
-            target_id=int(tid), class_id=int((class_of or {}).get(int(tid), -1)), center_w=mean[i].numpy(),
-            aabb_min=lo[i].numpy(), aabb_max=hi[i].numpy(), extent=(hi[i] - lo[i]).numpy(),
-            obb_center=obb_c[i].numpy(), obb_rotation=axes[i].numpy(), obb_extent=(phi[i] - plo[i]).numpy(),
-            n_surfels=int(cnt[i]),
+            target_id=int(t), class_id=int((class_of or {}).get(int(t), -1)), center_w=mean[i],
+            aabb_min=lo[i], aabb_max=hi[i], extent=hi[i] - lo[i],
+            obb_center=obb_c[i], obb_rotation=axes[i], obb_extent=phi[i] - plo[i], n_surfels=int(cnt[i]),
         ))
     return out
 
 
-def map_target_geometries(state: LabelState, positions: torch.Tensor, min_probability: float = 0.5,
-                          ) -> list[TargetGeometry]:
+def map_target_geometries(state: LabelState, positions, min_probability: float = 0.5) -> list[TargetGeometry]:
     """Geometry of every target over the whole map: surfels whose instance is set and whose most
-    probable label is a class with probability >= ``min_probability``. O(N) over the map: call it
-    when the targets need refreshing, not necessarily every frame."""
-    label = state.top[:, 0].long()  # cached most probable label (255 = none)
-    prob = state.top_p[:, 0].float()
-    ok = (state.instance[:, 0] > 0) & (label < BACKGROUND) & (prob >= min_probability)
-    tid = torch.where(ok, state.instance[:, 0], torch.zeros_like(state.instance[:, 0]))
-    geo = target_geometries(positions.cpu(), tid.cpu())
-    if geo:
-        # class of a target = the most common label among its surfels
-        t_all = tid[ok].long().cpu()
-        l_all = label[ok].cpu()
-        for g in geo:
-            g.class_id = int(torch.mode(l_all[t_all == g.target_id]).values)
+    probable label is a class with probability >= ``min_probability``. O(N) over the map (numpy):
+    call it when the targets need refreshing, not necessarily every frame. The class of a target
+    is the most common label among its surfels (ties: the lower class id)."""
+    label = _np(state.top)[:, 0].astype(np.int64)  # cached most probable label (255 = none)
+    prob = _np(state.top_p)[:, 0]
+    inst = _np(state.instance)[:, 0]
+    ok = (inst > 0) & (label < BACKGROUND) & (prob.astype(np.float32) >= np.float32(min_probability))
+    if not ok.any():
+        return []
+    tid = np.where(ok, inst, 0)
+    geo = target_geometries(_np(positions), tid)
+    t_ok, l_ok = tid[ok].astype(np.int64), label[ok]
+    tids = np.array([g.target_id for g in geo], dtype=np.int64)
+    row = np.searchsorted(tids, t_ok)
+    votes = np.bincount(row * BACKGROUND + l_ok, minlength=len(tids) * BACKGROUND).reshape(len(tids), BACKGROUND)
+    for g, v in zip(geo, votes):
+        g.class_id = int(np.argmax(v))
     return geo
 
 
@@ -328,39 +372,53 @@ class SemanticLabeller:
         cfg = self.cfg
         idx_np = index.cpu().numpy() if isinstance(index, torch.Tensor) else np.asarray(index)
         ver_np = vertex.cpu().numpy() if isinstance(vertex, torch.Tensor) else np.asarray(vertex)
-        dev = state.ids.device
-        rows, labels, strengths, tids, prio = [], [], [], [], []
-        class_of: dict[int, int] = {}
-        for raw in boxes:
-            box = as_label_box(raw)
-            sel = select_box_surfels(idx_np, ver_np, box.xyxy, cfg, self.rng, unique=False)
-            score = float(np.clip(box.score, cfg.score_min, cfg.score_max))
-            class_of[box.target_id] = box.class_id
-            # Object evidence outranks background; among objects the smaller box wins (a cup on a
-            # table belongs to the cup's box, not to the table's that contains it).
-            area = max(1.0, (box.x1 - box.x0) * (box.y1 - box.y0))
-            for r, lab, a, p in ((sel.object_rows, box.class_id, score, 1.0 + 1.0 / area),
-                                 (sel.background_rows, BACKGROUND, cfg.background_evidence, 0.0)):
-                n = len(r)
-                if n:
-                    rows.append(r)
-                    labels.append(np.full(n, lab))
-                    strengths.append(np.full(n, a, dtype=np.float32))
-                    tids.append(np.full(n, box.target_id if lab != BACKGROUND else 0))
-                    prio.append(np.full(n, p, dtype=np.float64))
-        if not rows:
+        label_boxes = [as_label_box(raw) for raw in boxes]
+        if not label_boxes:
             return []
-        rows_a, labels_a = np.concatenate(rows), np.concatenate(labels)
-        strengths_a, tids_a, prio_a = np.concatenate(strengths), np.concatenate(tids), np.concatenate(prio)
-        order = np.argsort(-prio_a, kind="stable")
-        _, first = np.unique(rows_a[order], return_index=True)
-        pick = order[first]
-        rows_t = torch.from_numpy(rows_a[pick]).to(dev)
-        fuse_observations(state, rows_t, torch.from_numpy(labels_a[pick]).to(dev),
-                          torch.from_numpy(strengths_a[pick]).to(dev), cfg, torch.from_numpy(tids_a[pick]).to(dev))
+        xyxy = [b.xyxy for b in label_boxes]
+        if cfg.cluster.backend == "scipy":
+            sel = select_frame_surfels(idx_np, ver_np, xyxy, cfg, self.rng)
+        else:  # the batched clustering is scipy's cKDTree; other backends go box by box
+            sel = select_frame_surfels_per_box(idx_np, ver_np, xyxy, cfg, self.rng)
+        if not len(sel.rows):
+            return []
+        rows, labels, strengths, tids = resolve_observations(sel, label_boxes, cfg)
+        fuse_observations(state, rows, labels, strengths, cfg, tids)
         if positions is None:
             return []
-        obj = labels_a[pick] != BACKGROUND
-        frame_tid = torch.from_numpy(np.where(obj, tids_a[pick], 0))
-        geo = target_geometries(positions[rows_t].cpu(), frame_tid, class_of)
-        return geo
+        class_of = {b.target_id: b.class_id for b in label_boxes}
+        frame_tid = np.where(labels != BACKGROUND, tids, 0)
+        return target_geometries(_np(positions)[rows] if positions.device.type == "cpu" else
+                                 positions[torch.from_numpy(rows).to(positions.device)], frame_tid, class_of)
+
+
+def resolve_observations(sel: FrameSelection, boxes: Sequence[LabelBox], cfg: LabellingConfig,
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One observation per surfel from a frame's box entries: (rows (M,) int64 sorted unique,
+    labels (M,) int64, strengths (M,) float32, target ids (M,) int64, 0 for background).
+
+    Object evidence outranks background; among objects the smaller box wins (a cup on a table
+    belongs to the cup's box, not to the table's that contains it); remaining ties go to the
+    earlier box. One sort of (row, rank) keys over the entries: O(E log E), independent of the
+    map size.
+    """
+    n = len(boxes)
+    area = np.array([max(1.0, (b.x1 - b.x0) * (b.y1 - b.y0)) for b in boxes])
+    # Rank of each (box, kind) group: object groups by decreasing 1 + 1 / area (stable: the
+    # earlier box first on equal areas), then the background groups in box order.
+    rank = np.empty(2 * n, dtype=np.int64)
+    rank[np.argsort(-(1.0 + 1.0 / area), kind="stable")] = np.arange(n)
+    rank[n:] = n + np.arange(n)
+    group = np.where(sel.is_object, sel.box, n + sel.box)
+    key = np.sort(sel.rows.astype(np.int64) * (2 * n) + rank[group])
+    row = key // (2 * n)
+    first = np.r_[True, row[1:] != row[:-1]]
+    # back from rank to group
+    group_of_rank = np.empty(2 * n, dtype=np.int64)
+    group_of_rank[rank] = np.arange(2 * n)
+    g = group_of_rank[key[first] % (2 * n)]
+    g_label = np.array([b.class_id for b in boxes] + [BACKGROUND] * n, dtype=np.int64)
+    g_strength = np.array([float(np.clip(b.score, cfg.score_min, cfg.score_max)) for b in boxes]
+                          + [cfg.background_evidence] * n, dtype=np.float32)
+    g_tid = np.array([b.target_id for b in boxes] + [0] * n, dtype=np.int64)
+    return row[first], g_label[g], g_strength[g], g_tid[g]

@@ -103,38 +103,97 @@ def fit_plane_border_seeded(
     if points.ndim != 2 or points.shape[1] != 3 or pixel_uv.shape != (len(points), 2):
         raise ValueError(f"fit_plane_border_seeded: expected points (N,3) and pixel_uv (N,2), got "
                          f"{points.shape} and {pixel_uv.shape}")
-    n = len(points)
-    if n < max(cfg.min_points, 3):
-        return None
-    sides = border_sides(pixel_uv, box_xyxy, cfg)
-    idx = _hypotheses(points, sides, cfg.iterations, rng)
-    if len(idx) == 0:
-        return None
+    return fit_planes_border_seeded(points, pixel_uv, np.array([len(points)]), [box_xyxy], cfg, rng)[0]
+
+
+def _border_sides_batch(pixel_uv: np.ndarray, box_of: np.ndarray, boxes: np.ndarray, cfg: RansacConfig) -> np.ndarray:
+    """``border_sides`` for points of several boxes at once (box_of (N,) box number, boxes (B, 4))."""
+    x0, y0, x1, y1 = (boxes[:, k] for k in range(4))
+    band = np.maximum(cfg.border_band_min_px, cfg.border_band_fraction * np.minimum(x1 - x0, y1 - y0))[box_of]
+    u, v = pixel_uv[:, 0], pixel_uv[:, 1]
+    out = np.stack([x0[box_of] - u, u - x1[box_of] + 1.0, y0[box_of] - v, v - y1[box_of] + 1.0], axis=1)
+    n = np.arange(len(u))
+    side = np.argmax(out, axis=1)
+    worst = out[n, side]
+    ring = (worst > 0) & (worst <= band)
+    use_ring = np.bincount(box_of, weights=ring, minlength=len(boxes)) >= 3
+    side_in = np.argmin(-out, axis=1)
+    d = -out[n, side_in]
+    return np.where(use_ring[box_of], np.where(ring, side, -1), np.where((d >= 0) & (d <= band), side_in, -1))
+
+
+def fit_planes_border_seeded(points: np.ndarray, pixel_uv: np.ndarray, counts: np.ndarray, boxes, cfg: RansacConfig,
+                             rng: np.random.Generator) -> list[PlaneFit | None]:
+    """``fit_plane_border_seeded`` for several boxes at once: box b owns the next ``counts[b]``
+    rows of points (N, 3) float64 / pixel_uv (N, 2) float64; boxes (B, 4). Same results as one
+    call per box in box order with the same generator (the draws are made box after box); the
+    border sides, the samples and the plane normals are computed once for all boxes, only the
+    (points x hypotheses) scoring and the refit loop over boxes. Returned inliers are per box."""
+    counts = np.asarray(counts, dtype=np.int64)
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    n_box = len(counts)
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    out: list[PlaneFit | None] = [None] * n_box
+    eligible = counts >= max(cfg.min_points, 3)
+    if not eligible.any():
+        return out
+    box_of = np.repeat(np.arange(n_box), counts)
+    sides = _border_sides_batch(pixel_uv, box_of, boxes, cfg)
+    # Points grouped by (box, side) in index order; side_start[b, s] = first of box b, side s.
+    key = box_of * 5 + (sides + 1)
+    grouped = np.argsort(key, kind="stable")
+    n_key = np.bincount(key, minlength=5 * n_box).reshape(n_box, 5)
+    side_start = (np.cumsum(n_key.ravel()) - n_key.ravel()).reshape(n_box, 5)[:, 1:]
+    side_count = n_key[:, 1:]
+    h = cfg.iterations
+    hyp_box, first, size, draws = [], [], [], []
+    for b in np.flatnonzero(eligible):
+        sides_ok = np.flatnonzero(side_count[b] >= 3)  # sides with fewer than 3 points are skipped
+        if not len(sides_ok):
+            continue
+        which = rng.integers(0, len(sides_ok), size=h)
+        draws.append(rng.random((h, 3)))
+        hyp_box.append(b)
+        first.append(side_start[b, sides_ok][which])
+        size.append(side_count[b, sides_ok][which])
+    if not hyp_box:
+        return out
+    size_a = np.concatenate(size)
+    pick = (np.concatenate(draws) * size_a[:, None]).astype(np.int64)
+    idx = grouped[np.concatenate(first)[:, None] + pick]  # (B' * H, 3) point rows
     p0, p1, p2 = points[idx[:, 0]], points[idx[:, 1]], points[idx[:, 2]]
     normals = np.cross(p1 - p0, p2 - p0)
     norm = np.linalg.norm(normals, axis=1)
     # Reject (near-)collinear or repeated samples: their normal is numerically meaningless.
     ok = norm > 1e-9
-    if not ok.any():
-        return None
     normals = normals[ok] / norm[ok, None]
-    d = -np.einsum("hj,hj->h", normals, p0[ok])
-    near = np.abs(points @ normals.T + d) <= cfg.distance_threshold_m  # (N, H)
-    counts = near.sum(axis=0)
-    if cfg.score_on_border:
-        # Support among the border points first (the background that surrounds the object), total
-        # support breaks ties: a big object face inside the box cannot outvote the border.
-        counts = near[sides >= 0].sum(axis=0) * (n + 1) + counts
-    best = int(np.argmax(counts))
-    normal, offset = normals[best], float(d[best])
-    inliers = np.abs(points @ normal + offset) <= cfg.distance_threshold_m
-    if cfg.refine and inliers.sum() >= 3:
-        normal, offset = fit_plane_least_squares(points[inliers])
-        refined = np.abs(points @ normal + offset) <= cfg.distance_threshold_m
-        if refined.sum() >= inliers.sum():  # keep the refit only when it does not lose support
-            inliers = refined
-        else:
-            normal, offset = normals[best], float(d[best])
-    if inliers.sum() < cfg.min_inlier_fraction * n:
-        return None
-    return PlaneFit(normal=normal, d=offset, inliers=inliers)
+    d_all = -np.einsum("hj,hj->h", normals, p0[ok])
+    n_ok = np.add.reduceat(ok, np.arange(0, len(ok), h)) if len(ok) else np.zeros(0, np.int64)
+    ok_start = np.cumsum(n_ok) - n_ok
+    thr = cfg.distance_threshold_m
+    for j, b in enumerate(hyp_box):
+        if n_ok[j] == 0:
+            continue
+        sl = slice(start[b], start[b] + counts[b])
+        pts, n = points[sl], int(counts[b])
+        hs = slice(ok_start[j], ok_start[j] + n_ok[j])
+        nrm, d = normals[hs], d_all[hs]
+        near = np.abs(pts @ nrm.T + d) <= thr  # (N, H)
+        score = near.sum(axis=0)
+        if cfg.score_on_border:
+            # Support among the border points first (the background that surrounds the object),
+            # total support breaks ties: a big object face inside the box cannot outvote the border.
+            score = near[sides[sl] >= 0].sum(axis=0) * (n + 1) + score
+        best = int(np.argmax(score))
+        normal, offset = nrm[best], float(d[best])
+        inliers = np.abs(pts @ normal + offset) <= thr
+        if cfg.refine and inliers.sum() >= 3:
+            normal, offset = fit_plane_least_squares(pts[inliers])
+            refined = np.abs(pts @ normal + offset) <= thr
+            if refined.sum() >= inliers.sum():  # keep the refit only when it does not lose support
+                inliers = refined
+            else:
+                normal, offset = nrm[best], float(d[best])
+        if inliers.sum() >= cfg.min_inlier_fraction * n:
+            out[b] = PlaneFit(normal=normal, d=offset, inliers=inliers)
+    return out

@@ -16,12 +16,49 @@ from objectfusion.labelling.config import SegmentationConfig
 from objectfusion.labelling.label_fusion import BACKGROUND, NUM_CLASSES, LabelState
 
 
+def _at_least(values: np.ndarray, threshold: float) -> np.ndarray:
+    """values >= threshold for a float16 array, as the comparison of the IEEE bit patterns when
+    threshold > 0 (for non-negative finite halves the bit pattern orders like the value; negative,
+    NaN bit patterns lie above +inf and are excluded): ~8x cheaper than numpy's float16 compare."""
+    t = np.float16(threshold)
+    if values.dtype != np.float16 or not t > 0 or not np.isfinite(t):
+        return values >= threshold
+    bits = values.view(np.uint16)
+    return (bits >= t.view(np.uint16)) & (bits <= np.uint16(0x7C00))
+
+
+def _classes_np(top: np.ndarray, top_p: np.ndarray, lam: np.ndarray, instance: np.ndarray, rows: np.ndarray,
+                cfg: SegmentationConfig, valid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``surfel_classes`` on numpy views of the (N,) label channels; rows (M,) int64; ``valid``
+    (M,) bool optionally marks the rows to keep (the others give 0, 0)."""
+    t = top[rows]
+    ok = (t < BACKGROUND) & _at_least(top_p[rows], cfg.min_probability)
+    if cfg.min_lambda > 0:
+        ok &= lam[rows] >= cfg.min_lambda
+    if valid is not None:
+        ok &= valid
+    cls = (t + np.uint8(1)) * ok  # uint8: 255 + 1 wraps, but those rows are not ok
+    inst = instance[rows] * ok
+    return cls.astype(np.uint8, copy=False), inst.astype(np.int32, copy=False)
+
+
+def _column_views(state: LabelState) -> tuple[np.ndarray, ...] | None:
+    """(N,) numpy views of top, top_p, lam, instance (no copy), or None off the CPU."""
+    if state.top.device.type != "cpu":
+        return None
+    return tuple(t.detach().numpy()[:, 0] for t in (state.top, state.top_p, state.lam, state.instance))
+
+
 def surfel_classes(state: LabelState, rows: torch.Tensor, cfg: SegmentationConfig) -> tuple[torch.Tensor, torch.Tensor]:
     """Per row: (class_id + 1 as uint8, 0 = background / unlabelled; instance id int32, 0 = none).
 
     A surfel counts as background when its most probable label is background or none, has
     probability below ``cfg.min_probability``, or its lambda is below ``cfg.min_lambda``.
     """
+    views = _column_views(state)
+    if views is not None:  # numpy: single-threaded, no torch intra-op thread overhead
+        cls, inst = _classes_np(*views, rows.cpu().numpy().astype(np.int64, copy=False), cfg)
+        return torch.from_numpy(cls), torch.from_numpy(inst)
     top = state.top.view(-1)[rows]
     ok = (top < BACKGROUND) & (state.top_p.view(-1)[rows] >= cfg.min_probability)
     if cfg.min_lambda > 0:
@@ -35,8 +72,28 @@ def surfel_classes(state: LabelState, rows: torch.Tensor, cfg: SegmentationConfi
 def segment_render(index, state: LabelState, cfg: SegmentationConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Class mask (HxW uint8, class_id + 1, 0 = background / unlabelled / no surfel) and instance
     mask (HxW int32 target id, 0 = none) from a render's index map (HxW int64, -1 = no surfel;
-    torch or numpy) and the map's label state. Three gathers per pixel (the cached top label)."""
+    torch or numpy) and the map's label state. Three gathers per pixel (the cached top label),
+    in numpy for a CPU state."""
     cfg = cfg or SegmentationConfig()
+    views = _column_views(state)
+    if views is None:
+        return _segment_render_torch(index, state, cfg)
+    idx = index.detach().cpu().numpy() if isinstance(index, torch.Tensor) else np.asarray(index)
+    if idx.ndim != 2:
+        raise ValueError(f"segment_render: index must be HxW, got shape {tuple(idx.shape)}")
+    flat = idx.reshape(-1)
+    if flat.size and int(flat.max()) >= state.n:
+        raise ValueError(f"segment_render: index map refers to surfel {int(flat.max())} but the label state has {state.n}")
+    valid = flat >= 0
+    if state.n == 0 or not valid.any():
+        return np.zeros(idx.shape, np.uint8), np.zeros(idx.shape, np.int32)
+    # Gather everywhere (-1 reads the last surfel), mask afterwards: cheaper than compacting.
+    cls, inst = _classes_np(*views, flat, cfg, valid)
+    return cls.reshape(idx.shape), inst.reshape(idx.shape)
+
+
+def _segment_render_torch(index, state: LabelState, cfg: SegmentationConfig) -> tuple[np.ndarray, np.ndarray]:
+    """``segment_render`` for a label state on another device (torch gathers there)."""
     idx = index if isinstance(index, torch.Tensor) else torch.from_numpy(np.asarray(index))
     idx = idx.to(state.top.device)
     if idx.ndim != 2:

@@ -133,7 +133,8 @@ class SyntheticConfig:
     obstacle: ObstacleConfig = field(default_factory=ObstacleConfig)
     # Side of each square procedural texture tile, texels.
     texture_size: int = 512
-    # Worker threads for each ray cast (0 = all cores).
+    # Worker threads for each ray cast and for the per-pixel shading strips of a frame (0 = all
+    # cores, 1 = no extra threads); the output does not depend on it.
     threads: int = 0
     # Frames rendered concurrently while iterating a sequence (1 = one after another); the ray
     # cast of one frame then overlaps the numpy shading of the next.

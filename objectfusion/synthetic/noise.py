@@ -27,22 +27,24 @@ def depth_edges(depth: np.ndarray, relative_jump: float, band_px: int) -> np.nda
     depth: HxW float32 metres, 0 = none (treated as a discontinuity against its neighbours).
     """
     k = np.ones((2 * band_px + 1, 2 * band_px + 1), np.uint8)
-    big = np.where(depth > 0, depth, np.float32(1e4)).astype(np.float32)
+    big = np.where(depth > 0, depth, np.float32(1e4)).astype(np.float32, copy=False)
     hi = cv2.dilate(big, k)
     lo = cv2.erode(big, k)
-    return (hi - lo) > relative_jump * lo
+    # hi - lo > jump * lo, as hi > (1 + jump) lo: one pass and one temporary fewer
+    lo *= np.float32(1.0 + relative_jump)
+    return hi > lo
 
 
-class GaussianPool:
-    """A block of standard-normal samples drawn once; each frame reads a random window of it.
+class SamplePool:
+    """A block of random samples drawn once; each frame reads a window of it at a random offset.
 
-    Drawing 1.2 million normal samples per frame costs more than the rest of the noise model;
+    Drawing 1.2 million random samples per frame costs more than the rest of the noise model;
     windows at independent random offsets are statistically the same for a sensor model and
     keep every frame reproducible from (seed, index).
     """
 
-    def __init__(self, rng: np.random.Generator, size: int):
-        self.samples = rng.standard_normal(int(size), dtype=np.float32)
+    def __init__(self, samples: np.ndarray):
+        self.samples = samples
 
     def window(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
         n = int(np.prod(shape))
@@ -52,14 +54,38 @@ class GaussianPool:
         return self.samples[start : start + n].reshape(shape)
 
 
+class GaussianPool(SamplePool):
+    """``size`` standard-normal float32 samples."""
+
+    def __init__(self, rng: np.random.Generator, size: int):
+        super().__init__(rng.standard_normal(int(size), dtype=np.float32))
+
+
+class UniformPool(SamplePool):
+    """``size`` float32 samples uniform in [0, 1)."""
+
+    def __init__(self, rng: np.random.Generator, size: int):
+        super().__init__(rng.random(int(size), dtype=np.float32))
+
+
+class QuantisedGaussianPool(SamplePool):
+    """``size`` int8 samples round(sigma * N(0, 1)) (saturated to +-127): colour noise of ``sigma``
+    8-bit levels, ready to add to a uint8 image."""
+
+    def __init__(self, rng: np.random.Generator, size: int, sigma: float):
+        self.sigma = float(sigma)
+        gauss = rng.standard_normal(int(size), dtype=np.float32)
+        super().__init__(np.clip(np.rint(gauss * np.float32(sigma)), -127, 127).astype(np.int8))
+
+
 def noisy_depth(depth: np.ndarray, cos_incidence: np.ndarray, focal_px: float, rng: np.random.Generator,
-                cfg: DepthNoiseConfig, pool: GaussianPool | None = None) -> np.ndarray:
+                cfg: DepthNoiseConfig, pool: GaussianPool | None = None, uniform_pool: UniformPool | None = None) -> np.ndarray:
     """Kinect-like measurement of an exact depth map.
 
     depth: HxW float32 metres along the optical axis, 0 = no surface. cos_incidence: HxW cosine
     of the angle between the viewing ray and the surface normal. focal_px: focal length in pixels
-    (sign ignored only for the disparity magnitude). pool: optional source of the Gaussian
-    samples (default: drawn from ``rng``). Returns HxW float32 metres, 0 = missing.
+    (sign ignored only for the disparity magnitude). pool / uniform_pool: optional sources of the
+    Gaussian / uniform samples (default: drawn from ``rng``). Returns HxW float32 metres, 0 = missing.
     """
     f32 = np.float32
     z = depth.astype(np.float32, copy=False)
@@ -67,10 +93,13 @@ def noisy_depth(depth: np.ndarray, cos_incidence: np.ndarray, focal_px: float, r
     valid &= cos_incidence >= f32(np.cos(np.radians(cfg.grazing_angle_deg)))
     if cfg.edge_dropout > 0 or cfg.random_dropout > 0:
         # one uniform sample per pixel decides both kinds of dropout
-        drop_p = np.full(z.shape, f32(cfg.random_dropout), np.float32)
+        p_random = f32(cfg.random_dropout)
         if cfg.edge_dropout > 0:
-            drop_p[depth_edges(z, cfg.edge_relative_jump, cfg.edge_band_px)] = f32(cfg.edge_dropout)
-        valid &= rng.random(z.shape, dtype=np.float32) >= drop_p
+            drop_p = np.where(depth_edges(z, cfg.edge_relative_jump, cfg.edge_band_px), f32(cfg.edge_dropout), p_random)
+        else:
+            drop_p = p_random
+        uniform = rng.random(z.shape, dtype=np.float32) if uniform_pool is None else uniform_pool.window(rng, z.shape)
+        valid &= uniform >= drop_p
     gauss = rng.standard_normal(z.shape, dtype=np.float32) if pool is None else pool.window(rng, z.shape)
     sigma = z - f32(cfg.sigma_z0)
     sigma *= sigma
@@ -89,10 +118,19 @@ def noisy_depth(depth: np.ndarray, cos_incidence: np.ndarray, focal_px: float, r
     return np.where(valid, noisy, f32(0.0))
 
 
-def noisy_color(color: np.ndarray, sigma: float, rng: np.random.Generator, pool: GaussianPool | None = None) -> np.ndarray:
-    """HxWx3 uint8 colour with additive Gaussian noise of ``sigma`` intensity levels (rounded, saturated)."""
+def noisy_color(color: np.ndarray, sigma: float, rng: np.random.Generator,
+                pool: GaussianPool | QuantisedGaussianPool | None = None) -> np.ndarray:
+    """HxWx3 uint8 colour with additive Gaussian noise of ``sigma`` intensity levels (rounded, saturated).
+
+    pool: optional source of the samples: a GaussianPool, or (fastest) a QuantisedGaussianPool
+    drawn for this ``sigma``."""
     if sigma <= 0:
         return color
-    gauss = rng.standard_normal(color.shape, dtype=np.float32) if pool is None else pool.window(rng, color.shape)
-    noise = np.rint(gauss * np.float32(sigma)).astype(np.int16)
-    return cv2.add(color.astype(np.int16), noise, dtype=cv2.CV_8U)  # saturates to 0..255
+    if isinstance(pool, QuantisedGaussianPool):
+        if pool.sigma != float(sigma):
+            raise ValueError(f"colour noise pool was drawn for sigma {pool.sigma}, asked for {sigma}")
+        noise = pool.window(rng, color.shape)
+    else:
+        gauss = rng.standard_normal(color.shape, dtype=np.float32) if pool is None else pool.window(rng, color.shape)
+        noise = np.rint(gauss * np.float32(sigma)).astype(np.int16)
+    return cv2.add(color, noise, dtype=cv2.CV_8U)  # computed in a wider type, saturated to 0..255

@@ -10,13 +10,21 @@ so the hit parameter t *is* the depth along the optical axis.
 
 Visibility of an object = its visible pixels / the pixels it would cover unoccluded in the same
 view. The unoccluded count tests rays against a scene that holds that object alone, and only
-where the answer is not already known: inside the object's projected 3D box, at pixels that do
-not show the object but show something nearer than the object's farthest box corner (elsewhere
-the object cannot be hidden). Exact, and cheap.
+where the answer is not already known: inside the convex hull of the object's projected 3D box,
+at pixels that do not show the object but show something nearer than the object's farthest box
+corner (elsewhere the object cannot be hidden). Exact, and cheap.
+
+Speed (issue 2: >= 20 frames/s at 640x480 on 2 cores): beyond the ray cast, the per-pixel work
+runs over row strips of ~32k pixels, so its temporaries stay in the L2 cache, on a small thread
+pool (numpy and cv2 release the GIL); per-triangle tables are read with ``np.take`` (several times
+faster than fancy indexing); the shading strips run while the main thread computes the boxes.
+Strips are independent, so the output does not depend on the number of threads.
 """
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -29,6 +37,8 @@ from objectfusion.synthetic.scene import MeshSoup, SceneLayout, SceneObject
 from objectfusion.synthetic.texture import ProceduralTexture
 
 _INVALID = np.uint32(o3d.t.geometry.RaycastingScene.INVALID_ID)
+# pixels per row strip of the per-pixel work: its temporaries stay in the CPU's L2 cache
+_STRIP_PIXELS = 1 << 15
 
 
 @dataclass
@@ -79,7 +89,6 @@ class _TriangleTables:
     light: np.ndarray  # float32 shading x 255
     instance: np.ndarray  # uint16
     class_label: np.ndarray  # uint8
-    packed: np.ndarray  # uint32 key | instance << 16: one gather gives both
     normals: np.ndarray  # (M, 3) face normals in the soup's frame
     first_vertex: np.ndarray  # (M, 3) one vertex of each triangle, same frame
 
@@ -96,7 +105,6 @@ class _TriangleTables:
             light=z(ProceduralTexture.triangle_light(n)),
             instance=instance,
             class_label=z(soup.class_label.astype(np.uint8)),
-            packed=keys.astype(np.uint32) | (instance.astype(np.uint32) << np.uint32(16)),
             normals=n,
             first_vertex=soup.vertices[soup.triangles[:, 0]].astype(np.float64),
         )
@@ -109,7 +117,8 @@ class _TriangleTables:
         return np.append(h, 0.0).astype(np.float32)
 
     def index(self, prim: np.ndarray) -> np.ndarray:
-        """Row of each primitive id (the 'no hit' id maps to the zero row)."""
+        """Row of each primitive id (the 'no hit' id maps to the zero row). Read tables with
+        ``np.take(table, row)``: several times faster than ``table[row]`` fancy indexing."""
         return np.minimum(prim, np.uint32(len(self.keys) - 1))
 
 
@@ -121,6 +130,9 @@ class SceneRenderer:
         self.intrinsics = intrinsics
         self.texture = texture
         self.threads = int(threads)
+        workers = self.threads if self.threads > 0 else (os.cpu_count() or 1)
+        # shades image strips in parallel (its threads start on first use)
+        self._executor = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="synthetic-shade") if workers > 1 else None
         static = layout.static_soup()
         self._static = _TriangleTables.build(static)
         self._static_scene = _raycasting_scene(static)
@@ -129,6 +141,10 @@ class SceneRenderer:
         self._obstacle_scene = None if obstacle is None else _raycasting_scene(obstacle)
         # one scene per labelled object (the obstacle's in its own frame) for unoccluded counts
         self._object_scenes = {o.instance_id: _raycasting_scene(layout.object_soup(o.instance_id)) for o in layout.objects}
+        # camera-frame ray directions ((u - cx) / fx, (v - cy) / fy, 1) factor into a per-column x
+        # and a per-row y, so each world direction plane is an outer sum (no HxWx3 transform)
+        self._xc = ((np.arange(intrinsics.width) - intrinsics.cx) / intrinsics.fx).astype(np.float32)
+        self._yc = ((np.arange(intrinsics.height) - intrinsics.cy) / intrinsics.fy).astype(np.float32)
         u, v = pixel_grid(intrinsics)
         self._dirs_c = np.ascontiguousarray(np.stack(
             [(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy, np.ones_like(u)], axis=-1
@@ -146,6 +162,11 @@ class SceneRenderer:
         for o in layout.objects:
             self._class_of_instance[o.instance_id] = o.class_id + 1
 
+    def _map(self):
+        """``map`` over image strips: an executor's on several cores (numpy and cv2 release the GIL),
+        the builtin one when ``threads`` is 1."""
+        return map if self._executor is None else self._executor.map
+
     def rays(self, T_wc: np.ndarray) -> np.ndarray:
         """HxWx6 float32 world rays (origin, direction with camera-frame z = 1) of camera T_wc."""
         return self._rays_and_directions(T_wc)[0]
@@ -153,31 +174,63 @@ class SceneRenderer:
     def _rays_and_directions(self, T_wc: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
         """(HxWx6 rays, [dx, dy, dz] world direction planes); planes keep later per-pixel math contiguous."""
         H, W = self.intrinsics.height, self.intrinsics.width
-        dirs = cv2.split(cv2.transform(self._dirs_c, T_wc[:3, :3].astype(np.float32)))
-        origin = [np.full((H, W), np.float32(c), np.float32) for c in T_wc[:3, 3]]
-        return cv2.merge(origin + list(dirs)), list(dirs)
+        R = T_wc[:3, :3].astype(np.float32)
+        # world direction plane k = R[k, 0] x_c(column) + R[k, 1] y_c(row) + R[k, 2]
+        dirs = [np.add((R[k, 0] * self._xc)[None, :], (R[k, 1] * self._yc + R[k, 2])[:, None]) for k in range(3)]
+        rays = np.empty((H, W, 6), np.float32)
+        rows = max(1, _STRIP_PIXELS // W)
+        origin = [np.full((rows, W), np.float32(c), np.float32) for c in T_wc[:3, 3]]
+
+        def strip(r0: int) -> None:
+            s = slice(r0, r0 + rows)
+            n = len(range(H)[s])
+            cv2.merge([o[:n] for o in origin] + [d[s] for d in dirs], rays[s])
+
+        for _ in self._map()(strip, range(0, H, rows)):
+            pass
+        return rays, dirs
 
     def _cast(self, scene, rays: np.ndarray):
         """(t_hit, primitive ids, primitive normals) of rays (..., 6) float32 against ``scene``."""
         out = scene.cast_rays(o3c.Tensor.from_numpy(np.ascontiguousarray(rays)), nthreads=self.threads)
         return out["t_hit"].numpy(), out["primitive_ids"].numpy(), out["primitive_normals"].numpy()
 
-    def _box_rect(self, obj: SceneObject, T_cw: np.ndarray) -> tuple[int, int, int, int, float]:
-        """Pixel rectangle (x0, y0, x1, y1; end exclusive) holding the object's projected 3D box,
-        and the box's farthest depth (metres)."""
+    def _box_rects(self, objects: list[SceneObject], T_cw: np.ndarray) -> list[tuple[int, int, int, int, float, np.ndarray | None]]:
+        """Per object: pixel rectangle (x0, y0, x1, y1; end exclusive) holding its projected 3D box,
+        the box's farthest depth (metres) and its 8 projected corners ((8, 2) pixels; None when the
+        box reaches behind the camera: then the rectangle is the whole image). All objects in one
+        vectorised projection."""
         H, W = self.intrinsics.height, self.intrinsics.width
         K = self.intrinsics
-        pc = obj.corners() @ T_cw[:3, :3].T + T_cw[:3, 3]
-        zmax = float(pc[:, 2].max())
-        if np.any(pc[:, 2] < 1e-3):
-            return 0, 0, W, H, zmax
-        u = K.fx * pc[:, 0] / pc[:, 2] + K.cx
-        v = K.fy * pc[:, 1] / pc[:, 2] + K.cy
-        x0 = int(np.clip(np.floor(u.min()) - 1, 0, W))
-        x1 = int(np.clip(np.ceil(u.max()) + 2, 0, W))
-        y0 = int(np.clip(np.floor(v.min()) - 1, 0, H))
-        y1 = int(np.clip(np.ceil(v.max()) + 2, 0, H))
-        return x0, y0, x1, y1, zmax
+        if not objects:
+            return []
+        pc = np.stack([o.corners() for o in objects]) @ T_cw[:3, :3].T + T_cw[:3, 3]  # (n, 8, 3)
+        z = pc[..., 2]
+        zmax = z.max(axis=1)
+        behind = (z < 1e-3).any(axis=1)
+        zs = np.where(z < 1e-3, 1.0, z)
+        u = K.fx * pc[..., 0] / zs + K.cx
+        v = K.fy * pc[..., 1] / zs + K.cy
+        x0 = np.clip(np.floor(u.min(axis=1)) - 1, 0, W).astype(int)
+        x1 = np.clip(np.ceil(u.max(axis=1)) + 2, 0, W).astype(int)
+        y0 = np.clip(np.floor(v.min(axis=1)) - 1, 0, H).astype(int)
+        y1 = np.clip(np.ceil(v.max(axis=1)) + 2, 0, H).astype(int)
+        uv = np.stack([u, v], axis=-1)
+        # a box reaching behind the camera can project anywhere: the whole image
+        return [(0, 0, W, H, float(zmax[i]), None) if behind[i]
+                else (int(x0[i]), int(y0[i]), int(x1[i]), int(y1[i]), float(zmax[i]), uv[i])
+                for i in range(len(objects))]
+
+    @staticmethod
+    def _hull_mask(corners_px: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+        """(y1 - y0, x1 - x0) bool: pixels whose centre may lie in the convex hull of the projected
+        box corners (the hull, rasterised at 1/16 pixel and grown by one pixel to be conservative).
+        Every pixel of the object lies in it."""
+        mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        local = np.clip(corners_px - (x0, y0), -1e6, 1e6)
+        hull = cv2.convexHull(np.round(local * 16).astype(np.int32))
+        cv2.fillConvexPoly(mask, hull, 1, cv2.LINE_8, shift=4)
+        return cv2.dilate(mask, np.ones((3, 3), np.uint8)).view(bool)
 
     def render(self, T_wc: np.ndarray, objects: list[SceneObject], T_wo_obstacle: np.ndarray | None = None) -> RenderedView:
         """Noise-free view from camera ``T_wc``; ``objects`` are the records at this frame (for the
@@ -185,27 +238,49 @@ class SceneRenderer:
         rays, dirs = self._rays_and_directions(T_wc)
         t, prim, _ = self._cast(self._static_scene, rays)
         st = self._static
-        row = st.index(prim)
-        hit = prim != _INVALID
-        packed = st.packed[row]
-        keys = (packed & np.uint32(0xFFFF)).astype(np.int32)
-        instance = (packed >> np.uint32(16)).astype(np.uint16)
-        light = st.light[row]
-        t = np.where(hit, t, np.float32(0.0))
-        # world hit points o + t d, as three contiguous planes
-        points = []
-        for k in range(3):
-            p = np.multiply(t, dirs[k])
-            p += np.float32(T_wc[k, 3])
-            points.append(p)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            cos_inc = st.plane_offsets(T_wc[:3, 3])[row] * self._inv_dir_norm / t
+        H, W = prim.shape
+        hit = np.empty((H, W), bool)
+        keys = np.empty((H, W), np.int32)
+        instance = np.empty((H, W), np.uint16)
+        light = np.empty((H, W), np.float32)
+        depth = np.empty((H, W), np.float32)
+        points = [np.empty((H, W), np.float32) for _ in range(3)]
+        cos_inc = np.empty((H, W), np.float32)
+        offsets = st.plane_offsets(T_wc[:3, 3])
+        origin = [np.float32(c) for c in T_wc[:3, 3]]
+        rows = max(1, _STRIP_PIXELS // W)
+
+        def strip(r0: int) -> None:
+            # per-pixel attributes of the hit triangles, one L2-sized row strip at a time
+            s = slice(r0, r0 + rows)
+            p = prim[s]
+            row = st.index(p)
+            h = np.not_equal(p, _INVALID, out=hit[s])
+            np.take(st.keys, row, out=keys[s])
+            np.take(st.instance, row, out=instance[s])
+            np.take(st.light, row, out=light[s])
+            d = np.multiply(t[s], h, out=depth[s])  # misses (t = inf) get depth 0
+            np.copyto(d, np.float32(0.0), where=~h)
+            for k in range(3):  # world hit points o + t d, as three contiguous planes
+                q = np.multiply(d, dirs[k][s], out=points[k][s])
+                q += origin[k]
+            # |cos incidence| = (camera-plane distance) / (t |d|), 0 where nothing is hit
+            c = np.take(offsets, row, out=cos_inc[s])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                c *= self._inv_dir_norm[s]
+                c /= d
+            np.minimum(c, np.float32(1.0), out=c)
+            np.copyto(c, np.float32(0.0), where=~h)
+
+        for _ in self._map()(strip, range(0, H, rows)):
+            pass
+        t = depth
         T_cw = np.linalg.inv(T_wc)
         if self._obstacle_scene is not None:
             if T_wo_obstacle is None:
                 raise ValueError("this scene has a moving obstacle: render() needs its pose T_wo_obstacle")
             obj = next(o for o in objects if o.moving)
-            x0, y0, x1, y1, _ = self._box_rect(obj, T_cw)
+            x0, y0, x1, y1, _, _ = self._box_rects([obj], T_cw)[0]
             if x1 > x0 and y1 > y0:
                 local = _transform_rays(rays[y0:y1, x0:x1], np.linalg.inv(T_wo_obstacle))
                 t2, prim2, _ = self._cast(self._obstacle_scene, local)
@@ -227,12 +302,14 @@ class SceneRenderer:
                         points[k][win] = np.where(near, local_pts[..., k], points[k][win])
                     with np.errstate(divide="ignore", invalid="ignore"):
                         cos2 = ob.plane_offsets(local[0, 0, :3].astype(np.float64))[r2] * self._inv_dir_norm[win] / t2
-                    cos_inc[win] = np.where(near, cos2, cos_inc[win])
-        cos_inc = np.where(hit, np.minimum(cos_inc, np.float32(1.0)), np.float32(0.0))
-        class_mask = self._class_of_instance[instance]
-        color = self.texture.shade(points, keys, light)
+                    cos_inc[win] = np.where(near, np.minimum(cos2, np.float32(1.0)), cos_inc[win])
+        class_mask = np.take(self._class_of_instance, instance)
+        # shading strips run on the executor's threads while this thread computes the boxes
+        color, shading = self.texture.shade_begin(points, keys, light, self._map())
         boxes = self.boxes(rays, T_cw, t, instance, objects, T_wo_obstacle)
-        return RenderedView(color, t, cos_inc.astype(np.float32), class_mask, instance, boxes)
+        for _ in shading:
+            pass
+        return RenderedView(color, t, cos_inc, class_mask, instance, boxes)
 
     def boxes(self, rays: np.ndarray, T_cw: np.ndarray, depth: np.ndarray, instance: np.ndarray, objects: list[SceneObject],
               T_wo_obstacle: np.ndarray | None) -> list[dict]:
@@ -245,23 +322,27 @@ class SceneRenderer:
         """
         H, W = instance.shape
         out = []
-        for obj in objects:
-            # the projected 3D box holds every pixel of the object (a convex hull of its corners)
-            x0, y0, x1, y1, zmax = self._box_rect(obj, T_cw)
+        rays_flat = rays.reshape(-1, 6)
+        # the projected 3D box holds every pixel of the object (a convex hull of its corners)
+        for obj, (x0, y0, x1, y1, zmax, corners_px) in zip(objects, self._box_rects(objects, T_cw)):
             window = instance[y0:y1, x0:x1] == obj.instance_id
             visible = int(np.count_nonzero(window))
             if visible == 0:
                 continue
             cols = np.flatnonzero(window.any(axis=0))
             rows = np.flatnonzero(window.any(axis=1))
-            # only pixels showing something nearer than the object's far side can hide it
+            # only pixels inside the projected box that show something nearer than the object's
+            # far side can hide it
             unknown = ~window & (depth[y0:y1, x0:x1] < zmax)
+            if corners_px is not None:
+                unknown &= self._hull_mask(corners_px, x0, y0, x1, y1)
             covered = window.copy()
-            if unknown.any():
-                sub = rays[y0:y1, x0:x1][unknown]
+            ys, xs = np.nonzero(unknown)
+            if len(ys):
+                sub = np.take(rays_flat, (ys + y0) * W + (xs + x0), axis=0)
                 if obj.moving and T_wo_obstacle is not None:
                     sub = _transform_rays(sub, np.linalg.inv(T_wo_obstacle))
-                covered[unknown] = self._object_scenes[obj.instance_id].test_occlusions(
+                covered[ys, xs] = self._object_scenes[obj.instance_id].test_occlusions(
                     o3c.Tensor.from_numpy(np.ascontiguousarray(sub)), nthreads=self.threads).numpy()
             unoccluded = int(np.count_nonzero(covered))
             truncated = bool(

@@ -11,7 +11,7 @@ import numpy as np
 
 from surfels.camera import Intrinsics, RGBDFrame
 from objectfusion.synthetic.config import SyntheticConfig
-from objectfusion.synthetic.noise import GaussianPool, noisy_color, noisy_depth
+from objectfusion.synthetic.noise import GaussianPool, QuantisedGaussianPool, UniformPool, noisy_color, noisy_depth
 from objectfusion.synthetic.presets import DEFAULT_PRESET, PRESETS, Preset
 from objectfusion.synthetic.renderer import RenderedView, SceneRenderer
 from objectfusion.synthetic.scene import SceneObject, build_layout, object_at_pose
@@ -81,8 +81,14 @@ class SyntheticSequence:
                                                 self._rng(_STREAM_OBSTACLE))
             lo, hi = self.layout.obstacle.model.bounds()
             self._obstacle_center = (lo + hi) / 2.0
-        # 4 images' worth of colour noise samples; each frame reads random windows of it
-        self._pool = GaussianPool(self._rng(_STREAM_NOISE), 4 * 3 * self.intrinsics.width * self.intrinsics.height) if self.noise else None
+        # 4 images' worth of each kind of noise sample; each frame reads random windows of them
+        pixels = self.intrinsics.width * self.intrinsics.height
+        self._pool = self._uniform_pool = self._color_pool = None
+        if self.noise:
+            pool_rng = self._rng(_STREAM_NOISE)
+            self._pool = GaussianPool(pool_rng, 4 * pixels)
+            self._uniform_pool = UniformPool(pool_rng, 4 * pixels)
+            self._color_pool = QuantisedGaussianPool(pool_rng, 4 * 3 * pixels, self.config.depth_noise.color_sigma)
         self.renderer = SceneRenderer(self.layout, self.intrinsics, texture, self.config.threads)
         self.objects: list[SceneObject] = self.objects_at(0)
 
@@ -149,8 +155,9 @@ class SyntheticSequence:
         color, depth = view.color, view.depth
         if self.noise:
             rng = self._rng(_STREAM_NOISE, i + 1)
-            depth = noisy_depth(view.depth, view.cos_incidence, self.intrinsics.fx, rng, self.config.depth_noise, self._pool)
-            color = noisy_color(view.color, self.config.depth_noise.color_sigma, rng, self._pool)
+            depth = noisy_depth(view.depth, view.cos_incidence, self.intrinsics.fx, rng, self.config.depth_noise,
+                                self._pool, self._uniform_pool)
+            color = noisy_color(view.color, self.config.depth_noise.color_sigma, rng, self._color_pool)
         object_poses = {}
         if self.obstacle_poses is not None:
             object_poses[self.layout.obstacle.instance_id] = self.obstacle_poses[i].copy()

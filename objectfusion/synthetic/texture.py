@@ -20,6 +20,9 @@ from objectfusion.synthetic.shapes import Material
 # texels per metre of the coarse noise; chosen incommensurate with the fine scales
 _COARSE_SCALE = 23.7
 
+# pixels shaded per block (see ``ProceduralTexture.shade``)
+_BLOCK_PIXELS = 1 << 15
+
 # two directional lights plus ambient; fixed in the world so shading does not follow the camera
 _LIGHTS = np.array([[0.35, -0.55, 0.76], [-0.6, 0.3, 0.5]], dtype=np.float32)
 _LIGHTS /= np.linalg.norm(_LIGHTS, axis=1, keepdims=True)
@@ -67,6 +70,9 @@ class ProceduralTexture:
         self.size = int(size)
         self.fine = tileable_value_noise(rng, self.size)
         self.coarse = tileable_value_noise(rng, self.size, octaves=(2, 4, 8, 16))
+        # the tiles plus one wrapped row and column, for bilinear reads at wrapped coordinates
+        self._fine_padded = np.pad(self.fine, ((0, 1), (0, 1)), mode="wrap")
+        self._coarse_padded = np.pad(self.coarse, ((0, 1), (0, 1)), mode="wrap")
         rows = []
         for m in materials:
             ou, ov, cu, cv = rng.uniform(0, self.size, 4)
@@ -88,13 +94,27 @@ class ProceduralTexture:
         a, b = self.table[:, self._A : self._A + 3], self.table[:, self._B : self._B + 3]
         self._palette = (a[:, None, :] + levels[None, :, None] * b[:, None, :]).reshape(-1, 3).astype(np.float32)
 
+    def _sample(self, padded: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Bilinear reads of a tileable texture at texel coordinates (u, v) (any range; modified in
+        place). The coordinates are wrapped into [0, size) first and read from the tile padded by
+        one wrapped row and column: cv2.remap is ~9x slower on coordinates outside the image
+        (its per-pixel border path) than inside."""
+        period = np.float32(self.size)
+        inv = np.float32(1.0 / self.size)
+        for c in (u, v):
+            q = c * inv
+            np.floor(q, out=q)
+            q *= -period
+            c += q
+        return cv2.remap(padded, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
     def _columns(self, keys: np.ndarray):
         """(reader of per-pixel key-table columns, per-pixel projection axis). Uses cv2.LUT when
         the keys fit in 8 bits (much faster than a numpy gather), else a numpy gather."""
         if len(self.table) <= 256:
             k8 = keys.astype(np.uint8)
             return (lambda c: cv2.LUT(k8, self._lut[c])), cv2.LUT(k8, self._lut_axis)
-        return (lambda c: self._table_t[c][keys]), keys % 3
+        return (lambda c: np.take(self._table_t[c], keys)), keys % 3
 
     @staticmethod
     def triangle_keys(material_ids: np.ndarray, normals: np.ndarray) -> np.ndarray:
@@ -106,23 +126,46 @@ class ProceduralTexture:
         """Two-sided Lambert shading x 255 per triangle (float32); the normal's sign does not matter."""
         return ((_AMBIENT + np.abs(world_normals.astype(np.float32) @ _LIGHTS.T) @ _LIGHT_GAIN) * np.float32(255.0)).astype(np.float32)
 
-    def shade(self, points: np.ndarray, keys: np.ndarray, light: np.ndarray) -> np.ndarray:
+    def shade(self, points: np.ndarray, keys: np.ndarray, light: np.ndarray, map_fn=map) -> np.ndarray:
         """HxWx3 uint8 RGB.
 
         points: HxWx3 (or a sequence of three HxW planes x, y, z) metres in the frame the texture is attached to (world for static geometry,
         object frame for a moving object); keys: HxW int (``triangle_keys`` of the hit triangle);
-        light: HxW float32 (``triangle_light`` of the hit triangle).
+        light: HxW float32 (``triangle_light`` of the hit triangle). map_fn: how the row strips are
+        processed (builtin ``map``, or an executor's ``map`` to shade strips on several threads;
+        the strips are independent, so the result is the same).
         """
+        out, pending = self.shade_begin(points, keys, light, map_fn)
+        for _ in pending:
+            pass
+        return out
+
+    def shade_begin(self, points, keys: np.ndarray, light: np.ndarray, map_fn=map):
+        """``shade`` in two steps: returns (the HxWx3 uint8 output, an iterator that fills it strip by
+        strip). With an executor's ``map`` the strips are already queued on its threads, so the
+        caller can do other work before draining the iterator; the output is complete once it is."""
+        x, y, z = cv2.split(np.ascontiguousarray(points, dtype=np.float32)) if isinstance(points, np.ndarray) else points
+        H, W = keys.shape
+        out = np.empty((H, W, 3), np.uint8)
+        # row strips of ~32k pixels: the dozen temporaries of a strip stay in the CPU's L2 cache,
+        # where a whole-image pass would stream each one through memory (about 3x slower here)
+        rows = max(1, _BLOCK_PIXELS // max(W, 1))
+
+        def strip(r0: int) -> None:
+            s = slice(r0, r0 + rows)
+            out[s] = self._shade_block(x[s], y[s], z[s], keys[s], light[s])
+
+        return out, map_fn(strip, range(0, H, rows))
+
+    def _shade_block(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, keys: np.ndarray, light: np.ndarray) -> np.ndarray:
+        """``shade`` of a block of pixels given as contiguous planes."""
         f32 = np.float32
         col, axis = self._columns(keys)
-        x, y, z = cv2.split(np.ascontiguousarray(points, dtype=np.float32)) if isinstance(points, np.ndarray) else points
         pu = np.where(axis == 0, y, x)
         pv = np.where(axis == 2, y, z)
         scale = col(self._S)
-        fine = cv2.remap(self.fine, pu * scale + col(self._OU), pv * scale + col(self._OV),
-                         cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
-        coarse = cv2.remap(self.coarse, pu * f32(_COARSE_SCALE) + col(self._CU),
-                           pv * f32(_COARSE_SCALE) + col(self._CV), cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        fine = self._sample(self._fine_padded, pu * scale + col(self._OU), pv * scale + col(self._OV))
+        coarse = self._sample(self._coarse_padded, pu * f32(_COARSE_SCALE) + col(self._CU), pv * f32(_COARSE_SCALE) + col(self._CV))
         # stripes s = sin(2 pi f u + 5 coarse) (wavy grain); in-place arithmetic keeps it cheap:
         # mix = fine + w * ((1 + s) / 2 * (0.4 + 0.6 fine) - fine)
         m = col(self._F) * pu
@@ -138,6 +181,7 @@ class ProceduralTexture:
         gain *= light
         # colour = palette[key, mix quantised to 8 bits] (color_a + mix (color_b - color_a)), one gather
         level = cv2.convertScaleAbs(m, alpha=255.0)
-        rgb = self._palette[(keys.astype(np.int32) << 8) | level]
+        # (np.take: several times faster than fancy indexing)
+        rgb = np.take(self._palette, (keys.astype(np.int32) << 8) | level, axis=0)
         rgb *= gain[..., None]
         return cv2.convertScaleAbs(rgb)  # rounds and saturates to uint8 (all values are >= 0)

@@ -123,7 +123,7 @@ class GlobalTargetMap:
     def __init__(self, config: TargetMapConfig | None = None) -> None:
         self.config = config or TargetMapConfig()
         self._targets: dict[int, Target] = {}
-        self._next_id = 0
+        self._next_id = 1  # 0 means "no target" in instance masks and surfel labels
         self._pending: _PendingPrediction | None = None
         self._initialised = False
         self._processed: list[int] = []  # indices of the latest processed frames (output rule)

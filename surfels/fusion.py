@@ -1,0 +1,244 @@
+"""ElasticFusion's surfel fusion of one measured frame into the map (Whelan et al. 2016, §3.2-3.3).
+
+Per frame, at the tracked pose T_wc:
+
+1. Data association (projective): the active map is point-rendered into an index map
+   (:func:`surfels.render.render_index`, one pixel per surfel). Every valid measurement pixel looks
+   at the surfels in a (2 w + 1)^2 window around it (EF searches the same ~1-pixel window of its
+   4x super-sampled index map) and keeps the candidate nearest to its viewing ray among those whose
+   depth differs by less than ``assoc_depth_abs + assoc_depth_rel * z`` and whose normal is within
+   ``assoc_normal_angle_deg`` of the measured one.
+2. Update: each associated surfel takes the confidence-weighted average of itself and all its
+   measurements, ``x <- (c x + sum a_i x_i) / (c + sum a_i)``, for position, normal (renormalised),
+   colour and radius, counting only measurements whose radius is <= (1 + delta) times the surfel's
+   (a much coarser measurement must not blur a fine surfel); its confidence grows by the sum of all
+   its measurements' confidences and its last-update time becomes the current frame.
+   Because a surfel owns exactly one pixel of the point render, per-surfel sums are accumulated
+   per index-map pixel in preallocated buffers (no sort / unique per frame).
+3. New surfels at every valid pixel that associated with nothing.
+4. Cleaning (:func:`clean_map`): unstable surfels (confidence below the threshold) older than the
+   unstable window are removed, and, optionally, unstable surfels the live depth sees through
+   (nearer than the measured surface by a margin: free space).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from surfels.camera import Intrinsics
+from surfels.config import FusionConfig, MapConfig
+from surfels.map import SurfelMap
+from surfels.preprocess import Measurement
+from surfels.render import render_index
+
+
+def _pose_tensors(T_wc: np.ndarray, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    T = torch.as_tensor(np.asarray(T_wc, dtype=np.float64), dtype=torch.float32, device=device)
+    return T[:3, :3].contiguous(), T[:3, 3].contiguous()
+
+
+class SurfelFusion:
+    """Fuses measurements into a :class:`SurfelMap` (EF's update); buffers are sized per camera once."""
+
+    def __init__(self, intrinsics: Intrinsics, fusion: FusionConfig, map_config: MapConfig, device: str | torch.device = "cpu") -> None:
+        self.intrinsics = intrinsics
+        self.cfg = fusion
+        self.map_cfg = map_config
+        self.device = torch.device(device)
+        h, w = intrinsics.height, intrinsics.width
+        # Per index-map-pixel accumulators: [sum a (all), sum a (radius ok), a*pos(3), a*normal(3), a*rgb(3), a*radius]
+        self._acc = torch.zeros((h * w, 12), dtype=torch.float32, device=self.device)
+        rng = torch.arange(-fusion.assoc_window, fusion.assoc_window + 1, device=self.device)
+        ov, ou = torch.meshgrid(rng, rng, indexing="ij")
+        self._ou = ou.reshape(-1)
+        self._ov = ov.reshape(-1)
+        self._cos_normal = math.cos(math.radians(fusion.assoc_normal_angle_deg))
+
+    def _compatible(self, surfel_map, cand, v_q, n_q, ray, tol, R_wc, t_wc):
+        """Association test of candidate surfel rows ``cand`` (any shape, -1 = none) with measurements
+        (camera-frame vertex, normal, unit ray and depth tolerance, broadcast against ``cand``).
+        Returns (ok, squared distance of the surfel centre to the measurement ray)."""
+        has = cand >= 0
+        safe = cand.clamp(min=0).reshape(-1)
+        # Candidates in the camera frame: p_c = R_wc^T (p_w - t_wc).
+        p_c = ((surfel_map.position.index_select(0, safe) - t_wc) @ R_wc).view(*cand.shape, 3)
+        n_c = (surfel_map.normal.index_select(0, safe) @ R_wc).view(*cand.shape, 3)
+        px, py, pz = p_c.unbind(-1)
+        close = (pz - v_q[..., 2]).abs() < tol
+        aligned = (n_c[..., 0] * n_q[..., 0] + n_c[..., 1] * n_q[..., 1] + n_c[..., 2] * n_q[..., 2]) > self._cos_normal
+        along = px * ray[..., 0] + py * ray[..., 1] + pz * ray[..., 2]
+        perp2 = px * px + py * py + pz * pz - along * along
+        return has & close & aligned, perp2
+
+    def fuse(
+        self,
+        surfel_map: SurfelMap,
+        meas: Measurement,
+        T_wc: np.ndarray,
+        frame: int,
+        active: torch.Tensor | None = None,
+    ) -> dict:
+        """Fuse ``meas`` taken at pose ``T_wc`` (camera-to-world) as frame number ``frame``.
+
+        active: (N,) bool of the surfels fusion may associate with (EF: the active area); None = all.
+        Returns stats: ``fused`` (surfels updated), ``new`` (surfels added), ``assoc_pixels``, and
+        ``index`` (the HxW index map used, valid for the map *before* the new surfels were added;
+        new rows are appended, so it stays valid after).
+        """
+        cfg = self.cfg
+        h, w = self.intrinsics.height, self.intrinsics.width
+        dev = surfel_map.device
+        R_wc, t_wc = _pose_tensors(T_wc, dev)
+        index = render_index(surfel_map, T_wc, self.intrinsics, mask=active).view(-1)
+
+        q = torch.nonzero(meas.valid.view(-1)).squeeze(1)  # valid measurement pixels
+        v_q = meas.vertex.view(-1, 3).index_select(0, q)
+        n_q = meas.normal.view(-1, 3).index_select(0, q)
+        z_q = v_q[:, 2]
+
+        matched_slot = torch.full_like(q, -1)
+        n_fused = 0
+        if len(surfel_map) > 0 and q.numel() > 0:
+            tol = cfg.assoc_depth_abs + cfg.assoc_depth_rel * z_q
+            ray = v_q / z_q[:, None]
+            ray = ray / ray.norm(dim=1, keepdim=True)
+            # Stage 1: the surfel that owns the measurement's own pixel (nearly always the nearest
+            # to its ray). Stage 2, only for pixels that failed: the rest of the window.
+            own = index.index_select(0, q)
+            ok0 = self._compatible(surfel_map, own, v_q, n_q, ray, tol, R_wc, t_wc)[0]
+            matched_slot = torch.where(ok0, q, matched_slot)
+            rest = torch.nonzero(~ok0).squeeze(1)
+            if rest.numel() > 0 and self._ou.numel() > 1:
+                qr = q.index_select(0, rest)
+                centre = (self._ou == 0) & (self._ov == 0)
+                ou, ov = self._ou[~centre], self._ov[~centre]
+                cu = (qr[:, None] % w + ou[None, :]).clamp_(0, w - 1)
+                cv = (qr[:, None] // w + ov[None, :]).clamp_(0, h - 1)
+                slot = cv * w + cu  # (F, K-1) index-map pixels of the candidates
+                cand = index.index_select(0, slot.view(-1)).view(slot.shape)
+                ok, perp2 = self._compatible(
+                    surfel_map, cand, v_q.index_select(0, rest)[:, None, :], n_q.index_select(0, rest)[:, None, :],
+                    ray.index_select(0, rest)[:, None, :], tol.index_select(0, rest)[:, None], R_wc, t_wc,
+                )
+                score = torch.where(ok, perp2, torch.full_like(perp2, float("inf")))
+                best_score, best_k = score.min(dim=1)
+                got_r = torch.isfinite(best_score)
+                matched_slot[rest] = torch.where(got_r, slot.gather(1, best_k[:, None]).squeeze(1), matched_slot.index_select(0, rest))
+            got = matched_slot >= 0
+
+            mi = torch.nonzero(got).squeeze(1)
+            if mi.numel() > 0:
+                s = matched_slot.index_select(0, mi)
+                rows_of_s = index.index_select(0, s)
+                a = meas.confidence.view(-1).index_select(0, q.index_select(0, mi))
+                r_new = meas.radius.view(-1).index_select(0, q.index_select(0, mi))
+                r_old = surfel_map.radius.index_select(0, rows_of_s)
+                a_ok = torch.where(r_new <= (1.0 + cfg.radius_delta) * r_old, a, torch.zeros_like(a))
+                p_w = v_q.index_select(0, mi) @ R_wc.T + t_wc
+                n_w = n_q.index_select(0, mi) @ R_wc.T
+                rgb = meas.color.view(-1, 3).index_select(0, q.index_select(0, mi))
+                vals = torch.cat([a[:, None], a_ok[:, None], a_ok[:, None] * p_w, a_ok[:, None] * n_w, a_ok[:, None] * rgb, (a_ok * r_new)[:, None]], dim=1)
+                # The accumulator is all zeros between calls: only the touched slots are reset.
+                acc = self._acc
+                acc.index_add_(0, s, vals)
+                slots = torch.nonzero(acc[:, 0] > 0).squeeze(1)  # confidences are > 0
+                rows = index.index_select(0, slots)
+                A = acc.index_select(0, slots)
+                acc.index_fill_(0, slots, 0.0)
+                c = surfel_map.confidence.index_select(0, rows)
+                w_ok = A[:, 1]
+                denom = (c + w_ok)[:, None]
+                upd = w_ok > 0
+                pos = (c[:, None] * surfel_map.position.index_select(0, rows) + A[:, 2:5]) / denom
+                nrm = c[:, None] * surfel_map.normal.index_select(0, rows) + A[:, 5:8]
+                nrm = nrm / nrm.norm(dim=1, keepdim=True).clamp(min=1e-12)
+                col = (c[:, None] * surfel_map.color.index_select(0, rows) + A[:, 8:11]) / denom
+                rad = (c * surfel_map.radius.index_select(0, rows) + A[:, 11]) / denom[:, 0]
+                ur = rows[upd]
+                surfel_map.position.index_copy_(0, ur, pos[upd])
+                surfel_map.normal.index_copy_(0, ur, nrm[upd])
+                surfel_map.color.index_copy_(0, ur, col[upd])
+                surfel_map.radius.index_copy_(0, ur, rad[upd])
+                surfel_map.confidence.index_copy_(0, rows, c + A[:, 0])
+                surfel_map.t.index_fill_(0, rows, int(frame))
+                n_fused = int(rows.numel())
+
+        # New surfels where nothing associated (optionally on a sparser grid).
+        new_q_mask = matched_slot < 0
+        if cfg.new_surfel_stride > 1:
+            st = cfg.new_surfel_stride
+            new_q_mask &= ((q % w) % st == 0) & ((q // w) % st == 0)
+        ni = torch.nonzero(new_q_mask).squeeze(1)
+        if ni.numel() > 0:
+            qi = q.index_select(0, ni)
+            surfel_map.append(
+                position=v_q.index_select(0, ni) @ R_wc.T + t_wc,
+                normal=n_q.index_select(0, ni) @ R_wc.T,
+                color=meas.color.view(-1, 3).index_select(0, qi),
+                radius=meas.radius.view(-1).index_select(0, qi),
+                confidence=meas.confidence.view(-1).index_select(0, qi),
+                t0=int(frame),
+            )
+        return {"fused": n_fused, "new": int(ni.numel()), "assoc_pixels": int(q.numel() - ni.numel()), "index": index.view(h, w)}
+
+
+def free_space_mask(
+    surfel_map: SurfelMap,
+    index: torch.Tensor,
+    meas: Measurement,
+    T_wc: np.ndarray,
+    frame: int,
+    fusion: FusionConfig,
+    map_config: MapConfig,
+) -> torch.Tensor:
+    """(N,) bool: unstable surfels seen in ``index`` (an HxW index map at pose T_wc) that lie in front
+    of the measured depth by more than ``free_space_margin + free_space_rel * z``: the sensor sees
+    through them, so they are outliers (EF removes such surfels while cleaning)."""
+    dev = surfel_map.device
+    out = torch.zeros(len(surfel_map), dtype=torch.bool, device=dev)
+    flat = index.reshape(-1)
+    z_meas = meas.vertex[..., 2].reshape(-1)
+    pix = torch.nonzero((flat >= 0) & meas.has_depth.reshape(-1)).squeeze(1)
+    if pix.numel() == 0:
+        return out
+    rows = flat.index_select(0, pix)
+    R_wc, t_wc = _pose_tensors(T_wc, dev)
+    z_s = ((surfel_map.position.index_select(0, rows) - t_wc) @ R_wc)[:, 2]
+    zm = z_meas.index_select(0, pix)
+    ahead = z_s < zm - (fusion.free_space_margin + fusion.free_space_rel * zm)
+    unstable = surfel_map.confidence.index_select(0, rows) < map_config.confidence_threshold
+    # Surfels this frame just confirmed (associated) are not outliers whatever pixel they own.
+    stale = surfel_map.t.index_select(0, rows) < int(frame)
+    out[rows[ahead & unstable & stale]] = True
+    return out
+
+
+def unstable_mask(surfel_map: SurfelMap, frame: int, map_config: MapConfig) -> torch.Tensor:
+    """(N,) bool: surfels still below the confidence threshold more than ``unstable_window`` frames
+    after their creation (EF's removal of unconfirmed surfels)."""
+    return (surfel_map.confidence < map_config.confidence_threshold) & (surfel_map.t0 < int(frame) - map_config.unstable_window)
+
+
+def clean_map(
+    surfel_map: SurfelMap,
+    frame: int,
+    map_config: MapConfig,
+    fusion: FusionConfig,
+    meas: Measurement | None = None,
+    index: torch.Tensor | None = None,
+    T_wc: np.ndarray | None = None,
+) -> int:
+    """Remove unstable surfels past their window and (if enabled and ``meas``/``index``/``T_wc`` are
+    given) unstable surfels in free space. Returns the number removed. Compacts every channel."""
+    if len(surfel_map) == 0:
+        return 0
+    drop = unstable_mask(surfel_map, frame, map_config)
+    if fusion.free_space_removal and meas is not None and index is not None and T_wc is not None:
+        drop |= free_space_mask(surfel_map, index, meas, T_wc, frame, fusion, map_config)
+    n = int(drop.sum())
+    if n:
+        surfel_map.remove(drop)
+    return n

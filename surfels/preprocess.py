@@ -1,0 +1,147 @@
+"""Per-frame measurement maps for fusion: vertices, normals, surfel radius and confidence per pixel.
+
+Follows ElasticFusion (Whelan et al. 2016, §3): for each pixel with valid depth,
+
+- vertex  v = z K^-1 (u, v, 1): camera frame, metres, from the RAW depth;
+- normal  n by central differences (v[u+1] - v[u-1]) x (v[v+1] - v[v-1]) on the (optionally
+  bilateral-filtered) vertex map, flipped to face the camera (n . v < 0), so it does not depend on
+  the sign of fy; no normal across depth discontinuities;
+- radius  r = sqrt(2) z / f / |n . ray|, capped at ``radius_cap`` * sqrt(2) z / f: the disc that
+  covers the pixel's footprint on a surface seen at an angle (f = sqrt(|fx fy|): a footprint is a
+  length, so here, and only here, the focal lengths' magnitudes are used);
+- confidence  a = exp(-gamma^2 / (2 sigma^2)) with gamma the pixel's distance from the principal
+  point normalised by the image's half diagonal (EF: sigma = 0.6): the lens edges are trusted less.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from surfels.camera import Intrinsics
+from surfels.config import FusionConfig
+
+
+@dataclass
+class Measurement:
+    """One frame's measurements, all HxW[x3] torch tensors on one device.
+
+    valid:      bool, depth in range AND a normal could be computed (only these pixels are fused).
+    has_depth:  bool, depth in range (normals may be missing).
+    vertex:     float32 camera-frame points, metres (0 where no depth).
+    normal:     float32 camera-frame unit normals facing the camera (0 where invalid).
+    color:      float32 RGB in [0, 1].
+    radius:     float32 surfel radius, metres.
+    confidence: float32 initial confidence in (0, 1].
+    """
+
+    valid: torch.Tensor
+    has_depth: torch.Tensor
+    vertex: torch.Tensor
+    normal: torch.Tensor
+    color: torch.Tensor
+    radius: torch.Tensor
+    confidence: torch.Tensor
+
+
+def bilateral_filter_depth(depth: np.ndarray, diameter: int, sigma_depth: float, sigma_space: float) -> np.ndarray:
+    """Edge-preserving smoothing of an HxW float32 depth map (metres, 0 = none) with cv2.
+
+    Pixels without depth stay 0, and depths more than a few ``sigma_depth`` apart do not mix; the
+    zeros of missing pixels could still pull valid neighbours down a little, so the result is
+    renormalised by filtering the validity mask the same way.
+    """
+    import cv2
+
+    d = np.ascontiguousarray(depth, dtype=np.float32)
+    valid = (d > 0).astype(np.float32)
+    # The range kernel treats a missing pixel (0) as a depth far from any real one: weight ~ 0.
+    f = cv2.bilateralFilter(d, diameter, sigma_depth, sigma_space)
+    return np.where(valid > 0, f, 0.0).astype(np.float32)
+
+
+class MeasurementBuilder:
+    """Builds :class:`Measurement` s for one camera; per-pixel constants are computed once."""
+
+    def __init__(self, intrinsics: Intrinsics, config: FusionConfig, device: str | torch.device = "cpu") -> None:
+        self.intrinsics = intrinsics
+        self.config = config
+        self.device = torch.device(device)
+        h, w = intrinsics.height, intrinsics.width
+        u = torch.arange(w, dtype=torch.float32, device=self.device)
+        v = torch.arange(h, dtype=torch.float32, device=self.device)
+        self.ray_x = ((u - intrinsics.cx) / intrinsics.fx)[None, :].expand(h, w)
+        self.ray_y = ((v - intrinsics.cy) / intrinsics.fy)[:, None].expand(h, w)
+        # Unit viewing ray per pixel, to measure the normal's angle to it.
+        ray = torch.stack([self.ray_x, self.ray_y, torch.ones(h, w, device=self.device)], dim=-1)
+        self.ray_unit = ray / ray.norm(dim=-1, keepdim=True)
+        half_diag = math.hypot(0.5 * w, 0.5 * h)
+        du = u[None, :] - intrinsics.cx
+        dv = v[:, None] - intrinsics.cy
+        gamma = torch.sqrt(du * du + dv * dv) / half_diag
+        self.pixel_confidence = torch.exp(-(gamma * gamma) / (2.0 * config.confidence_sigma**2))
+        self.footprint = math.sqrt(2.0) / math.sqrt(abs(intrinsics.fx * intrinsics.fy))
+
+    def vertex_map(self, depth: torch.Tensor) -> torch.Tensor:
+        """HxWx3 camera-frame vertices (metres) from HxW depth (0 gives 0)."""
+        return torch.stack([self.ray_x * depth, self.ray_y * depth, depth], dim=-1)
+
+    def normal_map(self, vertex: torch.Tensor, has_depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Unit normals facing the camera by central differences; (normal, ok)."""
+        h, w, _ = vertex.shape
+        n = torch.zeros_like(vertex)
+        ok = torch.zeros_like(has_depth)
+        if h < 3 or w < 3:
+            return n, ok
+        c = vertex[1:-1, 1:-1]
+        dx = vertex[1:-1, 2:] - vertex[1:-1, :-2]
+        dy = vertex[2:, 1:-1] - vertex[:-2, 1:-1]
+        nb = has_depth[1:-1, 2:] & has_depth[1:-1, :-2] & has_depth[2:, 1:-1] & has_depth[:-2, 1:-1] & has_depth[1:-1, 1:-1]
+        lim = 2.0 * self.config.normal_max_rel_jump * c[..., 2]
+        # Central differences straddling a depth step would give a normal of neither surface.
+        smooth = (dx[..., 2].abs() < lim) & (dy[..., 2].abs() < lim)
+        cr = torch.linalg.cross(dx, dy, dim=-1)
+        norm = cr.norm(dim=-1)
+        good = nb & smooth & (norm > 1e-12)
+        cr = cr / norm.clamp(min=1e-12)[..., None]
+        facing = (cr * c).sum(-1)
+        cr = torch.where((facing > 0)[..., None], -cr, cr)
+        n[1:-1, 1:-1] = torch.where(good[..., None], cr, torch.zeros_like(cr))
+        ok[1:-1, 1:-1] = good
+        return n, ok
+
+    def build(self, depth: np.ndarray, color: np.ndarray) -> Measurement:
+        """Measurement maps from HxW float32 depth (metres, 0 = none) and HxWx3 uint8 RGB."""
+        cfg = self.config
+        h, w = self.intrinsics.height, self.intrinsics.width
+        if depth.shape != (h, w):
+            raise ValueError(f"MeasurementBuilder: depth is {depth.shape[1]}x{depth.shape[0]}, intrinsics are {w}x{h}")
+        d_raw = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32)).to(self.device)
+        has_depth = (d_raw >= cfg.depth_min) & (d_raw <= cfg.depth_max)
+        d_raw = torch.where(has_depth, d_raw, torch.zeros_like(d_raw))
+        if cfg.bilateral_filter:
+            d_np = d_raw.cpu().numpy()
+            d_f = torch.from_numpy(
+                bilateral_filter_depth(d_np, cfg.bilateral_diameter, cfg.bilateral_sigma_depth, cfg.bilateral_sigma_space)
+            ).to(self.device)
+        else:
+            d_f = d_raw
+        vertex = self.vertex_map(d_raw)
+        normal, n_ok = self.normal_map(self.vertex_map(d_f) if cfg.bilateral_filter else vertex, has_depth)
+        valid = has_depth & n_ok
+        cos_view = (normal * self.ray_unit).sum(-1).abs()
+        base = self.footprint * d_raw
+        radius = torch.minimum(base / cos_view.clamp(min=1e-3), cfg.radius_cap * base)
+        rgb = torch.from_numpy(np.ascontiguousarray(color)).to(self.device).to(torch.float32) * (1.0 / 255.0)
+        return Measurement(
+            valid=valid,
+            has_depth=has_depth,
+            vertex=vertex,
+            normal=normal,
+            color=rgb,
+            radius=radius,
+            confidence=self.pixel_confidence,
+        )

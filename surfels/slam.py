@@ -1,0 +1,186 @@
+"""SurfelSLAM: the per-frame loop of ElasticFusion without loop closure.
+
+For each frame::
+
+    measurements = preprocess(depth, colour)              # vertex / normal / radius / confidence maps
+    model = render(active map, previous pose)             # hole-free prediction (splatted)
+    pose, ok = track(depth, colour, model, initial guess) # frame-to-model ICP + RGB
+    if ok: fuse(measurements, pose)                       # EF surfel fusion into the active map
+    clean(map)                                            # unstable / free-space surfel removal
+
+The first frame with depth is fused at the identity (or its ground-truth pose, per config). A frame
+with too little valid depth, or whose tracking fails, is reported with ``tracking_ok=False`` and
+not fused; its pose is the tracker's initial guess, so the trajectory has one pose per frame.
+
+With ``pose_source="ground_truth"`` the tracker is bypassed and every frame is fused at its
+``gt_pose`` (mapping with known poses, e.g. motion capture; a frame without gt_pose fails).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from surfels.camera import Intrinsics, RGBDFrame
+from surfels.config import SLAMConfig
+from surfels.fusion import SurfelFusion, clean_map
+from surfels.map import SurfelMap
+from surfels.preprocess import MeasurementBuilder
+from surfels.records import MapRender
+from surfels.render import render_map
+
+
+@dataclass
+class FrameResult:
+    """Outcome of one :meth:`SurfelSLAM.step`.
+
+    pose: 4x4 float64 T_wc of the frame (camera-to-world, metres); the initial guess when not ok.
+    tracking_ok: whether the pose was trusted and the frame fused.
+    reason: "" when ok, else why not ("no depth", "no ground-truth pose", or the tracker's reason).
+    stats: per-stage milliseconds (``ms_preprocess``, ``ms_render``, ``ms_track``, ``ms_fuse``,
+        ``ms_clean``, ``ms_total``), ``surfels``, ``active``, ``fused``, ``new``, ``removed``, and
+        the tracker's statistics prefixed ``track_``.
+    render: the model prediction the frame was tracked against (None for the first frame or
+        ground-truth poses).
+    """
+
+    pose: np.ndarray
+    tracking_ok: bool
+    reason: str = ""
+    stats: dict = field(default_factory=dict)
+    render: MapRender | None = None
+
+
+class SurfelSLAM:
+    """Dense RGB-D surfel SLAM (ElasticFusion-style tracking and fusion, no loop closure).
+
+    config: :class:`surfels.config.SLAMConfig`. intrinsics: the camera of every frame.
+    """
+
+    def __init__(self, config: SLAMConfig, intrinsics: Intrinsics) -> None:
+        self.config = config
+        self.intrinsics = intrinsics
+        dev = torch.device(config.device)
+        if dev.type == "cuda" and not torch.cuda.is_available():
+            raise RuntimeError(f"SLAMConfig.device is {config.device!r} but CUDA is not available")
+        self.device = dev
+        self.map = SurfelMap(config.map.initial_capacity, dev, config.map.growth_factor)
+        self._measure = MeasurementBuilder(intrinsics, config.fusion, dev)
+        self._fusion = SurfelFusion(intrinsics, config.fusion, config.map, dev)
+        self._tracker = None
+        if config.pose_source == "tracking":
+            from surfels.tracking import FrameToModelTracker
+
+            self._tracker = FrameToModelTracker(intrinsics, config.tracking)
+        self._timestamps: list[float] = []
+        self._poses: list[np.ndarray] = []
+        self._ok: list[bool] = []
+        self._good_poses: list[np.ndarray] = []  # poses of fused frames, for the motion model
+        self._frame = -1  # counter of frames stepped (the map's time unit)
+        self._initialised = False
+
+    # ------------------------------------------------------------------------------------------
+
+    def active_mask(self) -> torch.Tensor:
+        """(N,) bool: surfels in the active area (updated within ``map.active_window`` frames)."""
+        return self.map.active_mask(self._frame, self.config.map.active_window)
+
+    def render_active(self, T_wc: np.ndarray) -> MapRender:
+        """The active map rendered from ``T_wc`` as the tracker sees it (splatted, stable first)."""
+        rc = self.config.render
+        thr = self.config.map.confidence_threshold if rc.stable_first else None
+        return render_map(self.map, T_wc, self.intrinsics, mask=self.active_mask(), splat_max=rc.splat_max, stable_confidence=thr)
+
+    def _initial_guess(self) -> np.ndarray:
+        from surfels.tracking import predict_initial_pose
+
+        return predict_initial_pose(self._good_poses[-2:], self.config.tracking.init)
+
+    def step(self, frame: RGBDFrame) -> FrameResult:
+        """Process one frame; returns its pose, whether it was tracked and fused, and statistics."""
+        cfg = self.config
+        t_start = time.perf_counter()
+        self._frame += 1
+        now = self._frame
+        stats: dict = {}
+        if frame.depth.shape != (self.intrinsics.height, self.intrinsics.width):
+            raise ValueError(
+                f"SurfelSLAM.step: frame {frame.index} depth is {frame.depth.shape[1]}x{frame.depth.shape[0]}, "
+                f"intrinsics are {self.intrinsics.width}x{self.intrinsics.height}"
+            )
+
+        t = time.perf_counter()
+        meas = self._measure.build(frame.depth, frame.color)
+        stats["ms_preprocess"] = (time.perf_counter() - t) * 1e3
+        n_depth = int(meas.has_depth.sum())
+        stats["depth_pixels"] = n_depth
+
+        pose: np.ndarray
+        ok = True
+        reason = ""
+        render = None
+        if n_depth < cfg.tracking.min_depth_pixels:
+            ok, reason = False, "no depth"
+            pose = self._good_poses[-1].copy() if self._good_poses else np.eye(4)
+        elif cfg.pose_source == "ground_truth":
+            if frame.gt_pose is None:
+                ok, reason = False, "no ground-truth pose"
+                pose = self._good_poses[-1].copy() if self._good_poses else np.eye(4)
+            else:
+                pose = np.asarray(frame.gt_pose, dtype=np.float64).copy()
+        elif not self._initialised:
+            use_gt = cfg.initial_pose == "ground_truth" and frame.gt_pose is not None
+            pose = np.asarray(frame.gt_pose, dtype=np.float64).copy() if use_gt else np.eye(4)
+        else:
+            t = time.perf_counter()
+            render = self.render_active(self._good_poses[-1])
+            stats["ms_render"] = (time.perf_counter() - t) * 1e3
+            t = time.perf_counter()
+            res = self._tracker.track(frame.depth, frame.color, render, self._initial_guess())
+            stats["ms_track"] = (time.perf_counter() - t) * 1e3
+            for k, v in res.stats.items():
+                if isinstance(v, (int, float, bool, str)):
+                    stats[f"track_{k}"] = v
+            pose, ok, reason = np.asarray(res.T_wc, dtype=np.float64), bool(res.ok), res.reason
+
+        stats["fused"] = stats["new"] = stats["removed"] = 0
+        if ok:
+            t = time.perf_counter()
+            active = self.active_mask()
+            fstats = self._fusion.fuse(self.map, meas, pose, now, active)
+            stats["ms_fuse"] = (time.perf_counter() - t) * 1e3
+            stats["fused"], stats["new"] = fstats["fused"], fstats["new"]
+            self._initialised = True
+            self._good_poses.append(pose)
+            if now % max(1, cfg.clean_every) == 0:
+                t = time.perf_counter()
+                stats["removed"] = clean_map(self.map, now, cfg.map, cfg.fusion, meas, fstats["index"], pose)
+                stats["ms_clean"] = (time.perf_counter() - t) * 1e3
+
+        self._timestamps.append(float(frame.timestamp))
+        self._poses.append(pose)
+        self._ok.append(ok)
+        stats["surfels"] = len(self.map)
+        stats["active"] = int(self.active_mask().sum())
+        stats["ms_total"] = (time.perf_counter() - t_start) * 1e3
+        return FrameResult(pose=pose, tracking_ok=ok, reason=reason, stats=stats, render=render)
+
+    # ------------------------------------------------------------------------------------------
+
+    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        """(timestamps (F,) float64 seconds, poses (F, 4, 4) float64 T_wc), one per stepped frame."""
+        ts = np.asarray(self._timestamps, dtype=np.float64)
+        poses = np.stack(self._poses) if self._poses else np.zeros((0, 4, 4))
+        return ts, poses
+
+    @property
+    def tracking_ok(self) -> np.ndarray:
+        """(F,) bool: which stepped frames were tracked and fused."""
+        return np.asarray(self._ok, dtype=bool)
+
+    @property
+    def frame_count(self) -> int:
+        return self._frame + 1

@@ -1,0 +1,514 @@
+"""Frame-to-model camera tracking: joint point-to-plane ICP + photometric (RGB) alignment.
+
+ElasticFusion's tracker (Whelan et al. 2015, after KinectFusion and DVO): the live RGB-D frame is
+aligned to the map rendered at the previous pose (:class:`surfels.records.MapRender`), coarse to
+fine over an image pyramid, by Gauss-Newton on se(3).
+
+Geometry of one iteration (all in the *render camera* frame ``r``, the frame of ``model.T_wc``,
+which keeps coordinates near the origin and the 6x6 system well scaled):
+
+- ``T_rc`` maps live-camera points into the render camera (initially ``inv(model.T_wc) @ T_init``).
+- Projective data association: live vertex ``p = T_rc p_live`` is projected with the render
+  intrinsics; the model vertex ``q`` and normal ``n`` at that pixel are its partner. Pairs farther
+  apart than ``dist_threshold_m`` or whose normals differ by more than ``normal_threshold_deg``
+  are rejected.
+- ICP residual ``r = n . (p - q)`` (metres); Jacobian for the left update ``T_rc <- exp(xi) T_rc``
+  with ``xi = (v, w)``: ``dp = v + w x p`` so ``J = [n, p x n]``.
+- Photometric residual ``r = I_model(pi(p)) - I_live(u)`` (intensity in [0, 1]), sampling the
+  model intensity and its Sobel gradient bilinearly; ``g = grad(I) . dpi/dp`` and ``J = [g, p x g]``.
+  Only ICP inliers take part (they are the pixels that see the same surface, i.e. not occluded).
+- Both terms are normalised by a robust (MAD) estimate of their residual's standard deviation and
+  Huber-weighted, then combined as ``H = icp_weight * H_icp + H_rgb`` (ElasticFusion weighs ICP
+  10:1 over RGB). The 6x6 system is accumulated in float32 by one matrix product and solved in
+  float64.
+
+Failure detection: too little live depth, too few inliers, an ill-conditioned system (a
+direction the data do not constrain, e.g. sliding along a single plane with ICP alone), or an
+implausible jump from the initial guess. A failed frame returns ``ok=False``, a ``reason`` and
+``T_wc = T_init`` (the raw estimate is in ``stats["T_wc_estimate"]``), so the caller can skip fusion.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from surfels.camera import Intrinsics
+from surfels.pyramid import (
+    backproject_torch,
+    downsample_depth,
+    downsample_intensity,
+    erode_valid,
+    intensity_from_rgb,
+    level_intrinsics,
+    normals_from_vertices,
+    sobel_gradients,
+    to_tensor,
+)
+from surfels.records import MapRender
+from surfels.trajectory import rotation_angle_deg
+
+
+@dataclass
+class TrackingConfig:
+    """Every tunable parameter of the frame-to-model tracker."""
+
+    # Number of pyramid levels (level 0 = full resolution, each next level halves width and height).
+    pyramid_levels: int = 3
+    # Gauss-Newton iterations per level, indexed by level (level 0 = finest first; ElasticFusion: 10, 5, 4).
+    iterations: tuple[int, ...] = (10, 5, 4)
+    # Finest level that is used: 0 = full resolution; 1 stops at half resolution (about 4x faster; the
+    # CPU preset is pyramid_levels=4, iterations=(10, 10, 5, 4), finest_level=1). Entries of
+    # `iterations` for levels finer than this are ignored.
+    finest_level: int = 0
+    # Use the photometric (RGB) term in addition to point-to-plane ICP.
+    use_rgb: bool = True
+    # Weight of the (noise-normalised) ICP term relative to the RGB term (ElasticFusion: 10).
+    icp_weight: float = 10.0
+    # Maximum distance (metres) between an associated live and model point.
+    dist_threshold_m: float = 0.1
+    # Maximum angle (degrees) between associated live and model normals.
+    normal_threshold_deg: float = 30.0
+    # Huber threshold in units of the residual's robust standard deviation (1.345 = 95 % efficiency).
+    huber_k: float = 1.345
+    # Lower bound (metres) on the ICP residual scale used for normalisation (sensor noise floor).
+    icp_sigma_floor_m: float = 0.0005
+    # Lower bound (intensity, [0, 1]) on the RGB residual scale used for normalisation.
+    rgb_sigma_floor: float = 0.004
+    # Photometric residuals larger than this (intensity, [0, 1]) are treated as outliers.
+    rgb_max_residual: float = 0.3
+    # Live depths outside [depth_min_m, depth_max_m] (metres) are ignored.
+    depth_min_m: float = 0.1
+    depth_max_m: float = 4.0
+    # Initial pose for the next frame: "constant_velocity" (repeat the last motion) or "identity" (last pose).
+    init: Literal["constant_velocity", "identity"] = "constant_velocity"
+    # A frame with fewer valid depth pixels than this (at full resolution) fails with "no depth".
+    min_depth_pixels: int = 1000
+    # Failure thresholds on the final (finest-level) ICP inliers: absolute count and fraction of valid live pixels.
+    min_inliers: int = 500
+    min_inlier_ratio: float = 0.1
+    # Failure thresholds on the motion away from the initial guess (metres, degrees).
+    max_translation_jump_m: float = 0.3
+    max_rotation_jump_deg: float = 30.0
+    # Failure threshold on the condition number of the (Jacobi-scaled) 6x6 normal equations.
+    max_condition_number: float = 1.0e5
+    # Stop iterating a level when the update is smaller than this (norm of the se(3) vector, m / rad).
+    convergence_eps: float = 1.0e-6
+    # Torch intra-op threads to use (process-wide setting, applied at construction); 0 = leave as is.
+    num_threads: int = 0
+
+    def __post_init__(self) -> None:
+        if self.pyramid_levels < 1:
+            raise ValueError(f"TrackingConfig.pyramid_levels must be >= 1, got {self.pyramid_levels}")
+        if len(self.iterations) < self.pyramid_levels:
+            raise ValueError(
+                f"TrackingConfig.iterations needs one entry per level ({self.pyramid_levels}), got {self.iterations}"
+            )
+        if not 0 <= self.finest_level < self.pyramid_levels:
+            raise ValueError(f"TrackingConfig.finest_level must be in [0, {self.pyramid_levels - 1}], got {self.finest_level}")
+        if self.init not in ("constant_velocity", "identity"):
+            raise ValueError(f"TrackingConfig.init must be 'constant_velocity' or 'identity', got {self.init!r}")
+        if self.icp_weight < 0:
+            raise ValueError(f"TrackingConfig.icp_weight must be >= 0, got {self.icp_weight}")
+
+
+@dataclass
+class TrackingResult:
+    """Outcome of tracking one live frame.
+
+    T_wc: 4x4 float64 camera-to-world pose of the live frame (``T_init`` when ``ok`` is False).
+    ok: whether the pose is trustworthy (fuse the frame only when True).
+    reason: "" when ok, else one of "no depth", "no model", "too few inliers", "singular system",
+        "implausible jump".
+    stats: inliers, inlier_ratio, icp_rmse_m, rgb_rmse, rgb_pixels, iterations, condition_number,
+        translation_jump_m, rotation_jump_deg, ms, T_wc_estimate.
+    """
+
+    T_wc: np.ndarray
+    ok: bool
+    reason: str = ""
+    stats: dict = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------------------------
+# SE(3) helpers (float64 numpy)
+
+
+def _hat(w: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def se3_exp(xi: np.ndarray) -> np.ndarray:
+    """4x4 rigid transform exp(xi) for xi = (v, w): translation part v (m), rotation vector w (rad)."""
+    v, w = np.asarray(xi[:3], dtype=np.float64), np.asarray(xi[3:], dtype=np.float64)
+    theta = float(np.linalg.norm(w))
+    K = _hat(w)
+    if theta < 1e-10:
+        R = np.eye(3) + K
+        V = np.eye(3) + 0.5 * K
+    else:
+        a = math.sin(theta) / theta
+        b = (1.0 - math.cos(theta)) / theta**2
+        c = (theta - math.sin(theta)) / theta**3
+        R = np.eye(3) + a * K + b * (K @ K)
+        V = np.eye(3) + b * K + c * (K @ K)
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = V @ v
+    return T
+
+
+def predict_initial_pose(prev_poses: list[np.ndarray] | np.ndarray, mode: str = "constant_velocity") -> np.ndarray:
+    """Initial guess of the next T_wc from the previous poses (oldest first).
+
+    "identity": the last pose (no motion). "constant_velocity": the last pose moved once more by
+    the last inter-frame motion (expressed in the camera frame), ``T_k-1 @ (inv(T_k-2) @ T_k-1)``.
+    With fewer than two poses both give the last pose (the identity matrix when there is none).
+    """
+    if mode not in ("constant_velocity", "identity"):
+        raise ValueError(f"predict_initial_pose: mode must be 'constant_velocity' or 'identity', got {mode!r}")
+    if len(prev_poses) == 0:
+        return np.eye(4)
+    last = np.asarray(prev_poses[-1], dtype=np.float64)
+    if mode == "identity" or len(prev_poses) < 2:
+        return last.copy()
+    before = np.asarray(prev_poses[-2], dtype=np.float64)
+    return last @ (np.linalg.inv(before) @ last)
+
+
+def _rigid_inverse(T: np.ndarray) -> np.ndarray:
+    Ti = np.eye(4)
+    Ti[:3, :3] = T[:3, :3].T
+    Ti[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return Ti
+
+
+# --------------------------------------------------------------------------------------------
+# Per-level data
+
+
+@dataclass
+class _LiveLevel:
+    """Live frame at one pyramid level: only the pixels with valid depth and normal (camera frame).
+
+    Stored as rows (3 x N): per-component contiguous vectors keep every per-point operation a
+    fast 1-D kernel (torch reductions over a trailing dimension of size 3 are slow on CPU).
+    """
+
+    vertex: torch.Tensor  # 3 x N metres
+    normal: torch.Tensor  # 3 x N unit
+    intensity: torch.Tensor  # N float [0, 1]
+    n_depth: int  # valid depth pixels at this level
+
+
+@dataclass
+class _ModelLevel:
+    """Rendered model at one pyramid level, in the render camera frame.
+
+    ``vn`` stacks vertex and normal per pixel as rows (6 x (H*W + 1)). Pixels without a surfel, and the
+    extra last row that out-of-image projections point at, hold a vertex far away so that the
+    distance test rejects them without a separate validity lookup.
+    """
+
+    intrinsics: Intrinsics
+    vn: torch.Tensor
+    photo: torch.Tensor | None  # 1 x 4 x H x W: intensity, d/du, d/dv, gradient validity
+
+
+_FAR = 1.0e6  # metres: "no surfel here"
+
+
+def _huber_weights(r: torch.Tensor, sigma: float, k: float) -> torch.Tensor:
+    """Huber IRLS weights for residuals r with scale sigma: 1 inside k*sigma, k*sigma/|r| outside."""
+    c = k * sigma
+    return (c / r.abs().clamp(min=1e-12)).clamp_(max=1.0)
+
+
+def _robust_sigma(r: torch.Tensor, mask: torch.Tensor, floor: float) -> float:
+    """1.4826 * median(|r|) over masked residuals (on a strided subset of ~20k), at least ``floor``."""
+    step = max(1, r.numel() // 20000)
+    vals = r[::step][mask[::step]].abs()
+    if vals.numel() == 0:
+        return floor
+    return max(floor, 1.4826 * float(vals.median()))
+
+
+def _normal_equations(a: tuple, p: tuple, r: torch.Tensor, w: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+    """(J^T W J, J^T W r) for rows J = [a, p x a] (a, p: 3-tuples of N-vectors), residuals r and
+    weights w (0 = unused).
+
+    One 7 x N matrix M = [J | r]^T and one product (M * w) M^T: a single BLAS pass instead of 28
+    separate reductions.
+    """
+    ax, ay, az = a
+    px, py, pz = p
+    M = torch.stack([ax, ay, az, py * az - pz * ay, pz * ax - px * az, px * ay - py * ax, r])
+    A = ((M * w) @ M.T).to(torch.float64).cpu().numpy()
+    return A[:6, :6], A[:6, 6]
+
+
+class FrameToModelTracker:
+    """Aligns live RGB-D frames to a rendered surfel map (see module docstring for the method).
+
+    ``intrinsics`` are those of the live frames. The model's own intrinsics (``model.intrinsics``)
+    are used to project into the render, so the render may have another resolution.
+    """
+
+    def __init__(self, intrinsics: Intrinsics, config: TrackingConfig | None = None):
+        self.intrinsics = intrinsics
+        self.config = config or TrackingConfig()
+        if self.config.num_threads > 0:
+            torch.set_num_threads(self.config.num_threads)
+        self._live_intrinsics = level_intrinsics(intrinsics, self.config.pyramid_levels)
+
+    # ---------------------------------------------------------------- pyramids
+
+    def _live_pyramid(self, depth: torch.Tensor, intensity: torch.Tensor) -> list[_LiveLevel]:
+        cfg = self.config
+        levels = []
+        d, img = depth, intensity
+        for lvl in range(cfg.pyramid_levels):
+            if lvl > 0:
+                d = downsample_depth(d)
+                img, _ = downsample_intensity(img)
+            if lvl < cfg.finest_level:
+                levels.append(None)
+                continue
+            K = self._live_intrinsics[lvl]
+            dvalid = d > 0
+            vert = backproject_torch(d, K)
+            nrm, nvalid = normals_from_vertices(vert, dvalid)
+            keep = (dvalid & nvalid).reshape(-1)
+            levels.append(
+                _LiveLevel(
+                    vertex=vert.reshape(-1, 3)[keep].T.contiguous(),
+                    normal=nrm.reshape(-1, 3)[keep].T.contiguous(),
+                    intensity=img.reshape(-1)[keep],
+                    n_depth=int(dvalid.sum()),
+                )
+            )
+        return levels
+
+    def _model_pyramid(self, model: MapRender, device: torch.device) -> list[_ModelLevel]:
+        cfg = self.config
+        T_rw = _rigid_inverse(np.asarray(model.T_wc, dtype=np.float64))
+        R = torch.as_tensor(T_rw[:3, :3], dtype=torch.float32, device=device)
+        t = torch.as_tensor(T_rw[:3, 3], dtype=torch.float32, device=device)
+        valid = model.index.to(device) >= 0
+        vert_w = model.vertex.to(device=device, dtype=torch.float32)
+        nrm_w = model.normal.to(device=device, dtype=torch.float32)
+        img = intensity_from_rgb(model.color.to(device)) if cfg.use_rgb else None
+        img_valid = valid
+        Ks = level_intrinsics(model.intrinsics, cfg.pyramid_levels)
+        levels = []
+        for lvl in range(cfg.pyramid_levels):
+            if lvl > 0:
+                # Geometry: plain 2x subsampling keeps real surface samples (no averaging across
+                # occlusion edges) and costs nothing; the coarse lookup is off by half a fine pixel,
+                # which only changes which nearby sample a point associates with.
+                s = slice(0, (vert_w.shape[0] // 2) * 2, 2), slice(0, (vert_w.shape[1] // 2) * 2, 2)
+                vert_w, nrm_w, valid = vert_w[s], nrm_w[s], valid[s]
+                if img is not None:
+                    img, img_valid = downsample_intensity(img, img_valid)
+            if lvl < cfg.finest_level:
+                levels.append(None)
+                continue
+            photo = None
+            if img is not None:
+                gu, gv = sobel_gradients(img)
+                gvalid = erode_valid(img_valid, 1)
+                photo = torch.stack([img, gu, gv, gvalid.to(torch.float32)])[None]
+            vert = vert_w.reshape(-1, 3) @ R.T + t  # into the render camera frame
+            nrm = nrm_w.reshape(-1, 3) @ R.T
+            # Pixels with no surfel or a degenerate normal never associate.
+            ok = valid.reshape(-1) & (nrm.norm(dim=-1) > 0.5)
+            vn = torch.cat([vert, nrm], dim=-1)
+            vn = torch.where(ok[:, None], vn, torch.full_like(vn, _FAR))
+            vn = torch.cat([vn, torch.full_like(vn[:1], _FAR)]).T.contiguous()
+            levels.append(_ModelLevel(intrinsics=Ks[lvl], vn=vn, photo=photo))
+        return levels
+
+    # ---------------------------------------------------------------- one Gauss-Newton step
+
+    def _linearise(self, live: _LiveLevel, mdl: _ModelLevel, T_rc: np.ndarray):
+        """Normal equations of the current estimate at one level. Returns (H, g, stats); H is None
+        when fewer than 6 pairs associate."""
+        cfg = self.config
+        dev = live.vertex.device
+        R = torch.as_tensor(T_rc[:3, :3], dtype=torch.float32, device=dev)
+        t = torch.as_tensor(T_rc[:3, 3], dtype=torch.float32, device=dev)
+        K = mdl.intrinsics
+        W, Hh = K.width, K.height
+
+        p = torch.addmm(t[:, None], R, live.vertex)  # 3 x N live points in the render camera frame
+        px, py, pz = p[0], p[1], p[2]
+        inv_z = 1.0 / pz.clamp(min=1e-6)
+        u = px * inv_z * K.fx + K.cx
+        v = py * inv_z * K.fy + K.cy
+        ui = torch.round(u)
+        vi = torch.round(v)
+        inb = (pz > 1e-6) & (ui >= 0) & (ui <= W - 1) & (vi >= 0) & (vi <= Hh - 1)
+        lin = torch.where(inb, vi * W + ui, torch.full_like(ui, W * Hh)).to(torch.int64)
+
+        qn = mdl.vn.index_select(1, lin)  # 6 x N model vertex and normal at the projected pixel
+        nx, ny, nz = qn[3], qn[4], qn[5]
+        dx, dy, dz = px - qn[0], py - qn[1], pz - qn[2]
+        r_icp = dx * nx + dy * ny + dz * nz
+        nl = R @ live.normal
+        cos_thr = math.cos(math.radians(cfg.normal_threshold_deg))
+        inlier = ((dx * dx + dy * dy + dz * dz) < cfg.dist_threshold_m**2) & ((nl[0] * nx + nl[1] * ny + nl[2] * nz) > cos_thr)
+        n_in = int(inlier.sum())
+        stats = {"inliers": n_in}
+        if n_in < 6:
+            return None, None, stats
+
+        fin = inlier.to(torch.float32)
+        r_icp = r_icp * fin  # finite everywhere (far vertices give large but finite values)
+        sig_icp = _robust_sigma(r_icp, inlier, cfg.icp_sigma_floor_m)
+        w_icp = _huber_weights(r_icp, sig_icp, cfg.huber_k) * fin
+        # Zero the Jacobian rows of rejected pairs (their normals may be _FAR).
+        H_icp, g_icp = _normal_equations((nx * fin, ny * fin, nz * fin), (px, py, pz), r_icp, w_icp)
+        stats["icp_rmse_m"] = math.sqrt(float((r_icp * r_icp).sum()) / n_in)
+        scale_icp = cfg.icp_weight / sig_icp**2
+        H = scale_icp * H_icp
+        g = scale_icp * g_icp
+
+        if mdl.photo is not None:
+            # Bilinear samples of model intensity and gradient at the projected live points;
+            # rejected pairs are sent outside the image (zero padding, validity 0).
+            gu = torch.where(inlier, u * (2.0 / max(W - 1, 1)) - 1.0, torch.full_like(u, -2.0))
+            gv = torch.where(inlier, v * (2.0 / max(Hh - 1, 1)) - 1.0, torch.full_like(v, -2.0))
+            grid = torch.stack([gu, gv], dim=-1)
+            s = F.grid_sample(mdl.photo, grid[None, None], mode="bilinear", padding_mode="zeros", align_corners=True)
+            s = s[0, :, 0]  # 4 x N
+            r_rgb = s[0] - live.intensity
+            ok_rgb = (s[3] > 0.999) & (r_rgb.abs() < cfg.rgb_max_residual)
+            n_rgb = int(ok_rgb.sum())
+            stats["rgb_pixels"] = n_rgb
+            if n_rgb >= 6:
+                fr = ok_rgb.to(torch.float32)
+                r_rgb = r_rgb * fr
+                # grad(I) . dpi/dp for pi(p) = (fx x/z + cx, fy y/z + cy).
+                a = s[1] * (K.fx * inv_z)
+                b = s[2] * (K.fy * inv_z)
+                c = -(a * px + b * py) * inv_z
+                sig_rgb = _robust_sigma(r_rgb, ok_rgb, cfg.rgb_sigma_floor)
+                w_rgb = _huber_weights(r_rgb, sig_rgb, cfg.huber_k) * fr
+                H_rgb, g_rgb = _normal_equations((a, b, c), (px, py, pz), r_rgb, w_rgb)
+                H = H + H_rgb / sig_rgb**2
+                g = g + g_rgb / sig_rgb**2
+                stats["rgb_rmse"] = math.sqrt(float((r_rgb * r_rgb).sum()) / n_rgb)
+        return H, g, stats
+
+    # ---------------------------------------------------------------- public API
+
+    def track(self, depth: np.ndarray, color: np.ndarray, model: MapRender, T_init: np.ndarray) -> TrackingResult:
+        """Estimate the live frame's T_wc by aligning it to ``model``, starting from ``T_init``.
+
+        depth: HxW float32 metres (0 = none); color: HxWx3 uint8 RGB, both of the live frame and of
+        the size given by the tracker's intrinsics. model: the map rendered from ``model.T_wc``.
+        T_init: 4x4 initial guess of the live T_wc (see :func:`predict_initial_pose`).
+        """
+        t0 = time.perf_counter()
+        cfg = self.config
+        T_init = np.asarray(T_init, dtype=np.float64)
+        if T_init.shape != (4, 4):
+            raise ValueError(f"track: T_init must be 4x4, got {T_init.shape}")
+        exp_shape = (self.intrinsics.height, self.intrinsics.width)
+        if tuple(depth.shape) != exp_shape:
+            raise ValueError(f"track: depth must be {exp_shape[0]}x{exp_shape[1]} (the intrinsics), got {tuple(depth.shape)}")
+        if tuple(color.shape) != exp_shape + (3,):
+            raise ValueError(f"track: color must be {exp_shape[0]}x{exp_shape[1]}x3 RGB, got {tuple(color.shape)}")
+        device = model.vertex.device
+
+        def fail(reason: str, stats: dict, T_est: np.ndarray | None = None) -> TrackingResult:
+            stats["ms"] = (time.perf_counter() - t0) * 1e3
+            stats["T_wc_estimate"] = T_est if T_est is not None else T_init.copy()
+            return TrackingResult(T_wc=T_init.copy(), ok=False, reason=reason, stats=stats)
+
+        d = to_tensor(depth, device).to(torch.float32)
+        d = torch.where(torch.isfinite(d) & (d >= cfg.depth_min_m) & (d <= cfg.depth_max_m), d, torch.zeros_like(d))
+        n_depth = int((d > 0).sum())
+        if n_depth < cfg.min_depth_pixels:
+            return fail("no depth", {"depth_pixels": n_depth})
+        if int((model.index >= 0).sum()) < cfg.min_inliers:
+            return fail("no model", {"depth_pixels": n_depth})
+
+        intensity = intensity_from_rgb(to_tensor(color, device))
+        live = self._live_pyramid(d, intensity)
+        mdl = self._model_pyramid(model, device)
+
+        T_rw = _rigid_inverse(np.asarray(model.T_wc, dtype=np.float64))
+        T_rc = T_rw @ T_init
+        iterations = 0
+        H = None
+        last = {}
+        for lvl in range(cfg.pyramid_levels - 1, cfg.finest_level - 1, -1):
+            for _ in range(cfg.iterations[lvl]):
+                H, g, last = self._linearise(live[lvl], mdl[lvl], T_rc)
+                iterations += 1
+                if H is None:
+                    return fail("too few inliers", {"inliers": last["inliers"], "level": lvl, "iterations": iterations})
+                xi = self._solve(H, g)
+                T_rc = se3_exp(xi) @ T_rc
+                if np.linalg.norm(xi) < cfg.convergence_eps:
+                    break
+
+        T_wc = np.asarray(model.T_wc, dtype=np.float64) @ T_rc
+        # Re-orthonormalise (accumulated float round-off) via SVD.
+        U, _, Vt = np.linalg.svd(T_wc[:3, :3])
+        T_wc[:3, :3] = U @ Vt
+        delta = np.linalg.inv(T_init) @ T_wc
+        finest = live[cfg.finest_level]
+        stats = {
+            "inliers": last.get("inliers", 0),
+            "inlier_ratio": last.get("inliers", 0) / max(finest.n_depth, 1),
+            "icp_rmse_m": last.get("icp_rmse_m", float("nan")),
+            "rgb_rmse": last.get("rgb_rmse", float("nan")),
+            "rgb_pixels": last.get("rgb_pixels", 0),
+            "iterations": iterations,
+            "condition_number": self._condition_number(H),
+            "translation_jump_m": float(np.linalg.norm(delta[:3, 3])),
+            "rotation_jump_deg": rotation_angle_deg(delta[:3, :3]),
+        }
+        if stats["inliers"] < cfg.min_inliers or stats["inlier_ratio"] < cfg.min_inlier_ratio:
+            return fail("too few inliers", stats, T_wc)
+        if not stats["condition_number"] <= cfg.max_condition_number:
+            return fail("singular system", stats, T_wc)
+        if stats["translation_jump_m"] > cfg.max_translation_jump_m or stats["rotation_jump_deg"] > cfg.max_rotation_jump_deg:
+            return fail("implausible jump", stats, T_wc)
+        stats["ms"] = (time.perf_counter() - t0) * 1e3
+        stats["T_wc_estimate"] = T_wc
+        return TrackingResult(T_wc=T_wc, ok=True, reason="", stats=stats)
+
+    # ---------------------------------------------------------------- linear algebra
+
+    @staticmethod
+    def _jacobi_scaled(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """D H D with D = diag(H)^-1/2 (unit-free: metres and radians weigh alike), and D."""
+        dg = np.sqrt(np.maximum(np.diag(H), 1e-300))
+        D = 1.0 / dg
+        return H * D[:, None] * D[None, :], D
+
+    def _solve(self, H: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """Gauss-Newton step -H^-1 g; directions the data do not constrain (eigenvalues below
+        max / max_condition_number of the scaled system) are left unchanged instead of exploding."""
+        Hs, D = self._jacobi_scaled(H)
+        evals, evecs = np.linalg.eigh(Hs)
+        keep = evals > evals[-1] / self.config.max_condition_number
+        inv = np.where(keep, 1.0 / np.where(keep, evals, 1.0), 0.0)
+        xs = -(evecs * inv) @ (evecs.T @ (D * g))
+        return D * xs
+
+    def _condition_number(self, H: np.ndarray | None) -> float:
+        if H is None:
+            return float("inf")
+        Hs, _ = self._jacobi_scaled(H)
+        evals = np.linalg.eigvalsh(Hs)
+        return float(evals[-1] / evals[0]) if evals[0] > 0 else float("inf")
