@@ -11,7 +11,8 @@ Datasets:
   Uses ``objectfusion.synthetic.SyntheticSequence`` when importable, else an analytic textured
   box room (same noise model: sigma_z = 0.0012 + 0.0019 (z - 0.4)^2 m, Nguyen et al. 2012).
 
-Methods: ``surfels`` (SurfelSLAM, frame-to-model ICP + RGB, EF fusion), ``open3d`` (
+Methods: ``surfels`` (SurfelSLAM, frame-to-model ICP + RGB, EF fusion), ``surfels_fullres`` (the
+same, tracking at full resolution against a full-resolution render: the pre-speed-up baseline), ``open3d`` (
 ``open3d.t.pipelines.slam.Model``: voxel 0.0058 m, 16^3 blocks, 40000 blocks, depth max 3 m,
 point-to-plane frame-to-model), ``odometry`` (chained frame-to-frame, ``surfels.odometry``).
 
@@ -150,11 +151,11 @@ def load_dataset(name: str, args):
 # ------------------------------------------------------------------------------------ methods
 
 
-def run_surfels(frames, K):
+def run_surfels(frames, K, config=None):
     from surfels.config import SLAMConfig
     from surfels.slam import SurfelSLAM
 
-    slam = SurfelSLAM(SLAMConfig(), K)
+    slam = SurfelSLAM(config or SLAMConfig(), K)
     stage: dict[str, float] = {}
     fails = 0
     t0 = time.perf_counter()
@@ -213,7 +214,20 @@ def run_odometry(frames, K):
     return np.asarray(res.timestamps), np.asarray(res.poses), elapsed, {"failures": len(res.failures)}
 
 
-METHODS = {"surfels": run_surfels, "open3d": run_open3d, "odometry": run_odometry}
+def run_surfels_fullres(frames, K):
+    """The engine as it was before the CPU speed-ups: tracking down to full resolution (3 levels,
+    10/5/4 iterations) against a full-resolution model render. Baseline for the speed-up ratio."""
+    from surfels.config import RenderConfig, SLAMConfig
+    from surfels.tracking import TrackingConfig
+
+    cfg = SLAMConfig(
+        tracking=TrackingConfig(pyramid_levels=3, iterations=(10, 5, 4), finest_level=0, max_track_width=0),
+        render=RenderConfig(track_at_finest_level=False),
+    )
+    return run_surfels(frames, K, cfg)
+
+
+METHODS = {"surfels": run_surfels, "surfels_fullres": run_surfels_fullres, "open3d": run_open3d, "odometry": run_odometry}
 
 
 def bench_render(threads: int, repeats: int = 15) -> None:
@@ -313,16 +327,21 @@ def main() -> None:
             p.join()
             rows.append(row)
             print(json.dumps(row), flush=True)
-    print("\n| dataset | method | frames | ATE RMSE (m) | frames/s | speed vs open3d | peak RSS (MB) |")
-    print("|---|---|---|---|---|---|---|")
+    print("\n| dataset | method | frames | ATE RMSE (m) | frames/s | speed vs open3d | speed vs surfels_fullres | peak RSS (MB) |")
+    print("|---|---|---|---|---|---|---|---|")
     for ds in args.datasets.split(","):
         ref = next((r for r in rows if r["dataset"] == ds and r["method"] == "open3d" and "fps" in r), None)
+        base = next((r for r in rows if r["dataset"] == ds and r["method"] == "surfels_fullres" and "fps" in r), None)
         for r in (r for r in rows if r["dataset"] == ds):
             if "error" in r:
                 print(f"| {ds} | {r['method']} | error: {r['error']} |")
                 continue
             ratio = r["fps"] / ref["fps"] if ref else float("nan")
-            print(f"| {ds} ({r['data']}) | {r['method']} | {r['frames']} | {r['ate_rmse_m']:.5f} | {r['fps']:.2f} | {ratio:.2f}x | {r['peak_rss_mb']:.0f} |")
+            ratio_base = r["fps"] / base["fps"] if base else float("nan")
+            print(
+                f"| {ds} ({r['data']}) | {r['method']} | {r['frames']} | {r['ate_rmse_m']:.5f} | {r['fps']:.2f} | {ratio:.2f}x "
+                f"| {ratio_base:.2f}x | {r['peak_rss_mb']:.0f} |"
+            )
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
 

@@ -81,7 +81,8 @@ def main() -> None:
     frames, K, gt = read_tum_folder(args.data, args.frames)
     T0 = first_gt_pose(frames, gt)
 
-    full = TrackingConfig(pyramid_levels=3, iterations=(10, 5, 4), finest_level=0)
+    # max_track_width=0: really track down to full resolution (the default moves 640x480 to 320x240).
+    full = TrackingConfig(pyramid_levels=3, iterations=(10, 5, 4), finest_level=0, max_track_width=0)
     half = TrackingConfig(pyramid_levels=4, iterations=(10, 10, 5, 4), finest_level=1)
     runs = {
         "o3d_point_to_plane": ("open3d_point_to_plane", None),

@@ -138,6 +138,137 @@ for name, pred in (("raw", raw), ("fused", fused)):
 ]
 
 
+QUICKSTART = [
+    md("""
+# 01 — Quickstart: a synthetic scene end to end
+
+Generate the default synthetic scene (the `multi` preset: a table with a laptop, cup, bottle and
+book, two chairs, a plant and a tv), run SLAM + the simulated detector + target fusion + surfel
+labelling on it, and score tracking, detection and segmentation against the ground truth.
+`OBJECTFUSION_NB_FRAMES` sets the length (the test suite runs this notebook with a few frames).
+"""),
+    code("""
+import json, os, tempfile
+from pathlib import Path
+import numpy as np
+import cv2
+%matplotlib inline
+import matplotlib.pyplot as plt
+
+from objectfusion.config import load_run_config
+from objectfusion.evaluation import evaluate_run, format_report
+from objectfusion.run import run
+from objectfusion.synthetic import SyntheticSequence, write_sequence
+
+frames = int(os.environ.get("OBJECTFUSION_NB_FRAMES", "120"))
+work = Path(tempfile.mkdtemp())
+scene = write_sequence(SyntheticSequence(preset="multi", frames=frames, seed=0, width=320, height=240), work / "scene")
+sorted(p.name for p in scene.iterdir())
+"""),
+    code("""
+config = load_run_config(overrides=["detection.detector=simulated", "output.progress=false"])
+result = run(str(scene), work / "run", config)
+print(json.dumps({k: result.summary[k] for k in ("frames", "fps", "tracking_failures", "surfels", "processed_frames")}, indent=1))
+print({k: round(v, 1) for k, v in result.summary["timings_ms"].items()})
+"""),
+    code("""
+metrics = evaluate_run(work / "run", str(scene), skip_first=min(10, frames // 8))
+print(format_report(metrics))
+"""),
+    md("## What the map segments, next to the ground truth"),
+    code("""
+records = [json.loads(l) for l in (work / "run" / "detections.jsonl").read_text().splitlines()]
+last = records[-1]["frame"]
+rgb = cv2.cvtColor(cv2.imread(str(scene / "rgb" / f"{last:06d}.png")), cv2.COLOR_BGR2RGB)
+pred = cv2.cvtColor(cv2.imread(str(work / "run" / "segmentation" / "global" / f"{last:06d}_color.png")), cv2.COLOR_BGR2RGB)
+gt = cv2.imread(str(scene / "labels" / "class" / f"{last:06d}.png"), cv2.IMREAD_UNCHANGED)
+fig, ax = plt.subplots(1, 3, figsize=(12, 3.2))
+for a, img, title in zip(ax, (rgb, pred, gt), ("colour", "reprojected labelled map (global)", "ground-truth classes")):
+    a.imshow(img, cmap="tab20" if img.ndim == 2 else None); a.set_title(title); a.axis("off")
+plt.show()
+"""),
+    code("""
+from surfels.evaluation import associate, umeyama_alignment
+from surfels.trajectory import read_tum_trajectory
+t_est, P_est = read_tum_trajectory(work / "run" / "trajectory.txt")
+t_gt, P_gt = read_tum_trajectory(scene / "groundtruth.txt")
+i_est, i_gt = associate(t_est, t_gt)
+R, t, _ = umeyama_alignment(P_est[i_est, :3, 3], P_gt[i_gt, :3, 3])  # the SE(3) alignment ATE uses
+est = P_est[i_est, :3, 3] @ R.T + t
+gt_xyz = P_gt[i_gt, :3, 3]
+fig, ax = plt.subplots(figsize=(5, 4))
+ax.plot(gt_xyz[:, 0], gt_xyz[:, 1], "k-", lw=4, alpha=0.25, label="ground truth")
+ax.plot(est[:, 0], est[:, 1], "r-", lw=1, label="estimate, SE(3)-aligned")
+ax.set_xlabel("x (m)"); ax.set_ylabel("y (m)"); ax.set_aspect("equal"); ax.legend(fontsize=8)
+ax.set_title("camera path seen from above (world z is up)")
+plt.show()
+objects = json.loads((work / "run" / "objects.json").read_text())["objects"]
+[(o["id"], o["class_name"], o["n_surfels"]) for o in objects]
+"""),
+]
+
+REAL_DATA = [
+    md("""
+# 03 — Real data: the TUM fr1/xyz sample with NanoDet
+
+Runs the bundled NanoDet detector and the surfel SLAM on the real TUM RGB-D `freiburg1_xyz`
+frames (a desk with a monitor, keyboard, mouse, cups and books), then compares the estimated
+trajectory with the motion-capture ground truth and looks at what the map labelled. No ground-truth
+boxes exist for these frames, so detection is judged by flicker: how long targets persist.
+The sample is the 250-frame copy kept beside the repository (`../../shared/data/tum_fr1_xyz_250`,
+CC BY 4.0, Sturm et al. 2012); point `OBJECTFUSION_TUM` elsewhere for a full TUM sequence.
+"""),
+    code("""
+import json, os, tempfile
+from pathlib import Path
+import numpy as np
+import cv2
+%matplotlib inline
+import matplotlib.pyplot as plt
+
+from objectfusion.config import load_run_config
+from objectfusion.evaluation import evaluate_run, format_report
+from objectfusion.metrics.detection import chain_tracks, track_persistence
+from objectfusion.run import run
+
+data = Path(os.environ.get("OBJECTFUSION_TUM", Path.cwd().resolve().parents[1] / "shared" / "data" / "tum_fr1_xyz_250"))
+frames = int(os.environ.get("OBJECTFUSION_NB_FRAMES", "120"))
+repo = Path.cwd().resolve().parent
+config = load_run_config([repo / "configs" / "tum.yaml"], [f"dataset.max_frames={frames}", "output.progress=false"])
+work = Path(tempfile.mkdtemp())
+result = run(str(data), work / "run", config)
+print(json.dumps({k: result.summary[k] for k in ("frames", "fps", "tracking_failures", "surfels")}))
+print(format_report(evaluate_run(work / "run", str(data))))
+"""),
+    code("""
+records = [json.loads(l) for l in (work / "run" / "detections.jsonl").read_text().splitlines()]
+raw = {r["frame"]: r["raw"] for r in records}
+fused_ids = {r["frame"]: [b["target_id"] for b in r["fused"]] for r in records}
+raw_ids = chain_tracks(raw, iou=0.5)
+n = min(10, max(2, len(records) // 3))
+print(f"persistent over {n} consecutive processed frames:")
+print("  raw  ", track_persistence(raw_ids, n))
+print("  fused", track_persistence(fused_ids, n))
+"""),
+    code("""
+last = records[-1]
+frame_path = sorted((data / "rgb").iterdir())[last["source_index"]]
+rgb = cv2.cvtColor(cv2.imread(str(frame_path)), cv2.COLOR_BGR2RGB)
+boxed = rgb.copy()
+for b in last["fused"]:
+    x0, y0, x1, y1 = (int(round(v)) for v in (b["x_left"], b["y_top"], b["x_left"] + b["width"], b["y_top"] + b["height"]))
+    cv2.rectangle(boxed, (x0, y0), (x1, y1), (255, 60, 0), 2)
+    cv2.putText(boxed, f"{b['class_name']} #{b['target_id']}", (x0, max(12, y0 - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 60, 0), 1)
+seg = cv2.cvtColor(cv2.imread(str(work / "run" / "segmentation" / "global" / f"{last['frame']:06d}_color.png")), cv2.COLOR_BGR2RGB)
+fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+ax[0].imshow(boxed); ax[0].set_title("fused detections"); ax[0].axis("off")
+ax[1].imshow(seg); ax[1].set_title("labelled map reprojected"); ax[1].axis("off")
+plt.show()
+[(o["id"], o["class_name"], o["n_surfels"]) for o in json.loads((work / "run" / "objects.json").read_text())["objects"]]
+"""),
+]
+
+
 def build(name: str, cells: list, timeout: int = 900) -> Path:
     nb = nbformat.v4.new_notebook()
     nb.cells = cells
@@ -148,7 +279,7 @@ def build(name: str, cells: list, timeout: int = 900) -> Path:
     return path
 
 
-NOTEBOOKS = {"02_target_maps.ipynb": TARGET_MAPS}
+NOTEBOOKS = {"01_quickstart.ipynb": QUICKSTART, "02_target_maps.ipynb": TARGET_MAPS, "03_real_data.ipynb": REAL_DATA}
 
 if __name__ == "__main__":
     wanted = sys.argv[1:] or list(NOTEBOOKS)

@@ -86,6 +86,10 @@ class RenderConfig:
     # stable surfel covers the pixel (EF predicts from stable surfels only; this keeps the first
     # frames, which have no stable surfel yet, trackable).
     stable_first: bool = True
+    # Render the tracking prediction at the resolution of the tracker's finest pyramid level
+    # (tracking.finest_level; 320x240 for 640x480 frames at level 1) instead of full resolution:
+    # the tracker never reads finer pixels, and the render's per-pixel work drops 4x per level.
+    track_at_finest_level: bool = True
 
 
 @dataclass

@@ -259,9 +259,13 @@ class SurfelMap:
         n = int(kept.shape[0])
         remap[kept] = torch.arange(n, device=self.device)
         if n < self._size:
+            # Rows before the first removed one stay where they are: move only the tail, with
+            # index_select (several times faster than advanced indexing on CPU).
+            first = int(torch.nonzero(~mask[: self._size])[0, 0])
+            tail = kept[first:]
             for name in self._data:
                 buf = self._data[name]
-                buf[:n] = buf[kept]
+                buf[first:n] = buf.index_select(0, tail)
             self._size = n
             self.generation += 1
         return remap

@@ -78,6 +78,7 @@ class MeasurementBuilder:
         # Unit viewing ray per pixel, to measure the normal's angle to it.
         ray = torch.stack([self.ray_x, self.ray_y, torch.ones(h, w, device=self.device)], dim=-1)
         self.ray_unit = ray / ray.norm(dim=-1, keepdim=True)
+        self._ray_unit_planes = tuple(self.ray_unit[..., i].contiguous() for i in range(3))
         half_diag = math.hypot(0.5 * w, 0.5 * h)
         du = u[None, :] - intrinsics.cx
         dv = v[:, None] - intrinsics.cy
@@ -91,27 +92,38 @@ class MeasurementBuilder:
 
     def normal_map(self, vertex: torch.Tensor, has_depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Unit normals facing the camera by central differences; (normal, ok)."""
-        h, w, _ = vertex.shape
-        n = torch.zeros_like(vertex)
+        nx, ny, nz, ok = self._normal_planes(vertex[..., 0], vertex[..., 1], vertex[..., 2], has_depth)
+        return torch.stack([nx, ny, nz], dim=-1), ok
+
+    def _normal_planes(self, x: torch.Tensor, y: torch.Tensor, z: torch.Tensor, has_depth: torch.Tensor):
+        """:meth:`normal_map` on per-component HxW planes (x, y, z of the vertices): returns the
+        normal's planes and ok. Per-component 2-D kernels are several times faster on CPU than
+        reductions and cross products over a trailing dimension of size 3."""
+        h, w = has_depth.shape
+        nx, ny, nz = (torch.zeros((h, w), dtype=x.dtype, device=x.device) for _ in range(3))
         ok = torch.zeros_like(has_depth)
         if h < 3 or w < 3:
-            return n, ok
-        c = vertex[1:-1, 1:-1]
-        dx = vertex[1:-1, 2:] - vertex[1:-1, :-2]
-        dy = vertex[2:, 1:-1] - vertex[:-2, 1:-1]
+            return nx, ny, nz, ok
+        c = (x[1:-1, 1:-1], y[1:-1, 1:-1], z[1:-1, 1:-1])
+        dx = [a[1:-1, 2:] - a[1:-1, :-2] for a in (x, y, z)]
+        dy = [a[2:, 1:-1] - a[:-2, 1:-1] for a in (x, y, z)]
         nb = has_depth[1:-1, 2:] & has_depth[1:-1, :-2] & has_depth[2:, 1:-1] & has_depth[:-2, 1:-1] & has_depth[1:-1, 1:-1]
-        lim = 2.0 * self.config.normal_max_rel_jump * c[..., 2]
+        lim = 2.0 * self.config.normal_max_rel_jump * c[2]
         # Central differences straddling a depth step would give a normal of neither surface.
-        smooth = (dx[..., 2].abs() < lim) & (dy[..., 2].abs() < lim)
-        cr = torch.linalg.cross(dx, dy, dim=-1)
-        norm = cr.norm(dim=-1)
+        smooth = (dx[2].abs() < lim) & (dy[2].abs() < lim)
+        cx = dx[1] * dy[2] - dx[2] * dy[1]
+        cy = dx[2] * dy[0] - dx[0] * dy[2]
+        cz = dx[0] * dy[1] - dx[1] * dy[0]
+        norm = torch.sqrt(cx * cx + cy * cy + cz * cz)
         good = nb & smooth & (norm > 1e-12)
-        cr = cr / norm.clamp(min=1e-12)[..., None]
-        facing = (cr * c).sum(-1)
-        cr = torch.where((facing > 0)[..., None], -cr, cr)
-        n[1:-1, 1:-1] = torch.where(good[..., None], cr, torch.zeros_like(cr))
+        # Unit length, facing the camera (n . v < 0), zero where not good: one factor per pixel.
+        facing = cx * c[0] + cy * c[1] + cz * c[2]
+        scale = torch.where(good, torch.where(facing > 0, -1.0, 1.0) / norm.clamp(min=1e-12), torch.zeros_like(norm))
+        torch.mul(cx, scale, out=nx[1:-1, 1:-1])
+        torch.mul(cy, scale, out=ny[1:-1, 1:-1])
+        torch.mul(cz, scale, out=nz[1:-1, 1:-1])
         ok[1:-1, 1:-1] = good
-        return n, ok
+        return nx, ny, nz, ok
 
     def build(self, depth: np.ndarray, color: np.ndarray) -> Measurement:
         """Measurement maps from HxW float32 depth (metres, 0 = none) and HxWx3 uint8 RGB."""
@@ -130,9 +142,12 @@ class MeasurementBuilder:
         else:
             d_f = d_raw
         vertex = self.vertex_map(d_raw)
-        normal, n_ok = self.normal_map(self.vertex_map(d_f) if cfg.bilateral_filter else vertex, has_depth)
+        d_n = d_f if cfg.bilateral_filter else d_raw
+        nx, ny, nz, n_ok = self._normal_planes(self.ray_x * d_n, self.ray_y * d_n, d_n, has_depth)
+        normal = torch.stack([nx, ny, nz], dim=-1)
         valid = has_depth & n_ok
-        cos_view = (normal * self.ray_unit).sum(-1).abs()
+        rx, ry, rz = self._ray_unit_planes
+        cos_view = (nx * rx + ny * ry + nz * rz).abs()
         base = self.footprint * d_raw
         radius = torch.minimum(base / cos_view.clamp(min=1e-3), cfg.radius_cap * base)
         rgb = torch.from_numpy(np.ascontiguousarray(color)).to(self.device).to(torch.float32) * (1.0 / 255.0)

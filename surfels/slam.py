@@ -44,7 +44,8 @@ class FrameResult:
         ``ms_clean``, ``ms_total``), ``surfels``, ``active``, ``fused``, ``new``, ``removed``, and
         the tracker's statistics prefixed ``track_``.
     render: the model prediction the frame was tracked against (None for the first frame or
-        ground-truth poses).
+        ground-truth poses); at the tracker's finest level's resolution when
+        ``render.track_at_finest_level`` is set (its ``intrinsics`` say which).
     """
 
     pose: np.ndarray
@@ -88,11 +89,22 @@ class SurfelSLAM:
         """(N,) bool: surfels in the active area (updated within ``map.active_window`` frames)."""
         return self.map.active_mask(self._frame, self.config.map.active_window)
 
-    def render_active(self, T_wc: np.ndarray) -> MapRender:
-        """The active map rendered from ``T_wc`` as the tracker sees it (splatted, stable first)."""
+    def render_active(self, T_wc: np.ndarray, intrinsics: Intrinsics | None = None) -> MapRender:
+        """The active map rendered from ``T_wc`` as the tracker sees it (splatted, stable first).
+
+        intrinsics: the render camera; None = the frames' own (full resolution).
+        """
         rc = self.config.render
         thr = self.config.map.confidence_threshold if rc.stable_first else None
-        return render_map(self.map, T_wc, self.intrinsics, mask=self.active_mask(), splat_max=rc.splat_max, stable_confidence=thr)
+        K = self.intrinsics if intrinsics is None else intrinsics
+        return render_map(self.map, T_wc, K, mask=self.active_mask(), splat_max=rc.splat_max, stable_confidence=thr)
+
+    def _tracking_render_intrinsics(self) -> Intrinsics:
+        """The camera of the model prediction: the tracker's finest level's when
+        ``render.track_at_finest_level`` is set (nothing finer is ever read), else full resolution."""
+        if self.config.render.track_at_finest_level:
+            return self._tracker.render_intrinsics()
+        return self.intrinsics
 
     def _initial_guess(self) -> np.ndarray:
         from surfels.tracking import predict_initial_pose
@@ -136,7 +148,7 @@ class SurfelSLAM:
             pose = np.asarray(frame.gt_pose, dtype=np.float64).copy() if use_gt else np.eye(4)
         else:
             t = time.perf_counter()
-            render = self.render_active(self._good_poses[-1])
+            render = self.render_active(self._good_poses[-1], self._tracking_render_intrinsics())
             stats["ms_render"] = (time.perf_counter() - t) * 1e3
             t = time.perf_counter()
             res = self._tracker.track(frame.depth, frame.color, render, self._initial_guess())

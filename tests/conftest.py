@@ -6,6 +6,8 @@ import os
 from pathlib import Path
 
 import pytest
+
+import surfels  # noqa: F401  (sets OMP_WAIT_POLICY before torch loads; see surfels/__init__.py)
 import torch
 
 # Two cores: keep torch from oversubscribing when several test modules use it.

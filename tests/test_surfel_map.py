@@ -103,3 +103,17 @@ def test_cuda_request_without_cuda_is_a_clear_error():
     else:
         with pytest.raises(RuntimeError, match="CUDA is not available"):
             SurfelMap(capacity=4, device="cuda")
+
+
+def test_keep_with_an_untouched_prefix_compacts_only_the_tail():
+    m = SurfelMap(capacity=16)
+    _append(m, 12)
+    x = m.position[:, 0].clone()
+    keep = torch.ones(12, dtype=torch.bool)
+    keep[[5, 6, 10]] = False  # first removal in the middle: rows 0..4 stay put
+    remap = m.keep(keep)
+    assert len(m) == 9
+    assert remap.tolist() == [0, 1, 2, 3, 4, -1, -1, 5, 6, 7, -1, 8]
+    assert torch.equal(m.position[:, 0], x[keep])
+    assert torch.equal(m.keep(torch.ones(9, dtype=torch.bool)), torch.arange(9))  # nothing removed
+    assert torch.equal(m.position[:, 0], x[keep])

@@ -198,6 +198,43 @@ def test_tracker_stopping_at_half_resolution_is_still_accurate():
     assert dt_mm < 2.0 and dr_deg < 0.1, (dt_mm, dr_deg)
 
 
+def test_tracker_accepts_a_model_rendered_at_its_finest_level():
+    # The model prediction rendered directly at 160x120 (level 1) serves a tracker that stops at
+    # level 1: same accuracy bound as the full-resolution model above, without the 4x larger render.
+    T_live = se3_exp(XI_SMALL)
+    tracker = FrameToModelTracker(K_SMALL, TrackingConfig(finest_level=1))
+    K_half = tracker.render_intrinsics()
+    assert (K_half.width, K_half.height) == (160, 120)
+    d0, c0 = render_scene(K_half, np.eye(4))
+    model_half = render_from_frame(d0, c0, K_half, np.eye(4))
+    d1, c1 = render_scene(K_SMALL, T_live)
+    assert tracker.model_level(model_half) == 1
+    res = tracker.track(d1, c1, model_half, np.eye(4))
+    assert res.ok, res.reason
+    dt_mm, dr_deg = pose_error(res.T_wc, T_live)
+    assert dt_mm < 2.0 and dr_deg < 0.1, (dt_mm, dr_deg)
+    # A full-resolution model is level 0; a render of an unrelated size is its own level 0.
+    assert tracker.model_level(render_from_frame(*render_scene(K_SMALL, np.eye(4)), K_SMALL, np.eye(4))) == 0
+    K_odd = Intrinsics(100, 80, 80.0, 80.0, 49.5, 39.5)
+    assert tracker.model_level(render_from_frame(*render_scene(K_odd, np.eye(4)), K_odd, np.eye(4))) == 0
+
+
+def test_schedule_moves_down_to_the_width_cap():
+    # 640x480 frames: the default (3 levels, 10/5/4, finest 0) becomes the CPU preset at 320x240.
+    cfg = TrackingConfig()
+    eff = cfg.for_width(640)
+    assert (eff.pyramid_levels, eff.iterations, eff.finest_level) == (4, (10, 10, 5, 4), 1)
+    assert FrameToModelTracker(Intrinsics(640, 480, 525.0, 525.0, 319.5, 239.5), cfg).render_intrinsics().width == 320
+    two = cfg.for_width(1280)
+    assert (two.pyramid_levels, two.iterations, two.finest_level) == (5, (10, 10, 10, 5, 4), 2)
+    # At or below the cap, or with the cap off, the schedule is the one given.
+    assert cfg.for_width(320) is cfg and TrackingConfig(max_track_width=0).for_width(640).finest_level == 0
+    preset = TrackingConfig(pyramid_levels=4, iterations=(10, 10, 5, 4), finest_level=1)
+    assert preset.for_width(640) is preset
+    with pytest.raises(ValueError, match="max_track_width"):
+        TrackingConfig(max_track_width=-1)
+
+
 def test_frame_without_depth_fails_with_reason():
     model, d1, c1 = make_pair(K_SMALL, np.eye(4), se3_exp(XI_SMALL))
     T_init = se3_exp(np.array([0.5, 0, 0, 0, 0, 0]))
