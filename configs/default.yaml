@@ -101,6 +101,10 @@ slam:
     # stable surfel covers the pixel (EF predicts from stable surfels only; this keeps the first
     # frames, which have no stable surfel yet, trackable).
     stable_first: true
+    # Render the tracking prediction at the resolution of the tracker's finest pyramid level
+    # (tracking.finest_level; 320x240 for 640x480 frames at level 1) instead of full resolution:
+    # the tracker never reads finer pixels, and the render's per-pixel work drops 4x per level.
+    track_at_finest_level: true
 
   # Every tunable parameter of the frame-to-model tracker.
   tracking:
@@ -111,7 +115,8 @@ slam:
     # 10, 5, 4).
     iterations: [10, 5, 4]
     # Finest level that is used: 0 = full resolution; 1 stops at half resolution (about 4x faster;
-    # the CPU preset is pyramid_levels=4, iterations=(10, 10, 5, 4), finest_level=1). Entries of
+    # the CPU preset is pyramid_levels=4, iterations=(10, 10, 5, 4), finest_level=1, which
+    # max_track_width below applies by itself to frames wider than 320 pixels). Entries of
     # `iterations` for levels finer than this are ignored.
     finest_level: 0
     # Use the photometric (RGB) term in addition to point-to-plane ICP.
@@ -158,6 +163,13 @@ slam:
     # Torch intra-op threads to use (process-wide setting, applied at construction); 0 = leave as
     # is.
     num_threads: 0
+    # Resolution cap of the finest tracked level (pixels of image width); 0 = off. When the finest
+    # level is wider than this, the whole schedule moves down by as many levels as needed (one
+    # more pyramid level, finest_level + 1 and the first entry of `iterations` repeated per step),
+    # so 640x480 frames are tracked at 320x240 with pyramid_levels=4, iterations=(10, 10, 5, 4),
+    # finest_level=1: about 3x faster on a CPU, and the same ATE on TUM fr1/xyz (16.6 vs 16.7 mm
+    # over 250 frames). Frames of at most this width are unaffected.
+    max_track_width: 320
   # Where poses come from: "tracking" (frame-to-model ICP + RGB) or "ground_truth" (fuse with
   # frame.gt_pose, e.g. mapping with motion-capture poses; frames without gt_pose fail).
   pose_source: tracking
