@@ -12,6 +12,7 @@ detections.jsonl          per processed frame: raw detector boxes and fused boxe
 objects.json              per object: id, class, score, 3D boxes, surfel count
 segmentation/global/      per processed frame: NNNNNN.png (uint8 class id + 1, 0 = background),
 segmentation/active/        NNNNNN_color.png (preview); instance/NNNNNN.png (uint16 target id)
+thumbnails/NNNNNN.jpg     small colour images of the processed frames
 ```
 """
 

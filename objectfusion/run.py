@@ -15,7 +15,7 @@ from tqdm import tqdm
 
 import detection
 from surfels.map_io import save_map
-from surfels.trajectory import write_tum_trajectory
+from surfels.trajectory import atomic_write_text, write_tum_trajectory
 
 from objectfusion import configuration
 from objectfusion.config import RunConfig
@@ -71,8 +71,12 @@ def _box_record(b) -> dict:
             "score": b.score, **({"target_id": b.target_id} if hasattr(b, "target_id") else {})}
 
 
-class _SegmentationWriter:
+class _FrameImageWriter:
+    """Per processed frame: segmentation masks and previews per strategy, and a thumbnail."""
+
     def __init__(self, out: Path, strategies: tuple[str, ...]) -> None:
+        self.thumbnails = out / "thumbnails"
+        self.thumbnails.mkdir(exist_ok=True)
         self.dirs = {}
         for s in strategies:
             d = out / "segmentation" / s
@@ -82,11 +86,9 @@ class _SegmentationWriter:
     def write(self, p: ProcessedFrame, color: Optional[np.ndarray]) -> None:
         if color is not None:
             # Small thumbnails for the viewer's frustums and playback panel.
-            thumbs = self.dirs[next(iter(self.dirs))].parents[1] / "thumbnails"
-            thumbs.mkdir(exist_ok=True)
             h, w = color.shape[:2]
             small = cv2.resize(color, (THUMBNAIL_WIDTH, max(1, round(h * THUMBNAIL_WIDTH / w))), interpolation=cv2.INTER_AREA)
-            cv2.imwrite(str(thumbs / f"{p.index:06d}.jpg"), cv2.cvtColor(small, cv2.COLOR_RGB2BGR))
+            cv2.imwrite(str(self.thumbnails / f"{p.index:06d}.jpg"), cv2.cvtColor(small, cv2.COLOR_RGB2BGR))
         for s, d in self.dirs.items():
             cls, inst = p.class_masks[s], p.instance_masks[s]
             atomic_write_png(d / f"{p.index:06d}.png", cls)
@@ -103,11 +105,12 @@ def run(dataset_spec: str, out_dir: str | Path, config: RunConfig,
     dataset = open_dataset(dataset_spec, config.dataset)
     if len(dataset) == 0:
         raise DatasetError(f"{dataset_spec}: no frames selected")
-    (out / "config.yaml").write_text(configuration.dump_yaml(config))  # rewritten atomically below
+    # The config goes first, so even a run that dies early records how it was started.
+    atomic_write_text(out / "config.yaml", configuration.dump_yaml(config))
     detector = build_detector(config, dataset)
     subset = config.dataset.start != 0 or config.dataset.stride != 1
     pipe = ObjectFusionPipeline(config, dataset.intrinsics, detector, by_timestamp=subset)
-    seg = _SegmentationWriter(out, pipe.strategies) if detector is not None else None
+    seg = _FrameImageWriter(out, pipe.strategies) if detector is not None else None
     colors: dict[int, np.ndarray] = {}
     t_start = time.perf_counter()
     n = 0
@@ -154,9 +157,6 @@ def run(dataset_spec: str, out_dir: str | Path, config: RunConfig,
         "timings_ms": pipe.timing_summary(),
     }
     atomic_write_json(out / "summary.json", summary)
-    from surfels.trajectory import atomic_write_text
-
-    atomic_write_text(out / "config.yaml", configuration.dump_yaml(config))
     return RunResult(out, summary, pipe)
 
 
