@@ -244,3 +244,14 @@ def test_bad_frame_is_skipped_with_a_warning_when_configured(tum_dir, caplog):
     assert "skipping frame 3" in caplog.text
     with pytest.raises(DatasetError):
         list(open_dataset(tum_dir))  # the default stops with the error
+
+
+def test_synthetic_spec_generates_frames_with_ground_truth():
+    ds = open_dataset("synthetic:single", DatasetConfig(max_frames=3, seed=2, noise=False))
+    assert ds.layout == "synthetic" and len(ds) == 3 and ds.has_ground_truth
+    f = ds[2]
+    assert f.color.shape == (480, 640, 3) and f.gt_pose is not None
+    assert f.extras["class_mask"].shape == (480, 640) and f.extras["boxes"]
+    np.testing.assert_allclose(ds.ground_truth()[1][2], f.gt_pose)
+    with pytest.raises(DatasetError, match="unknown synthetic scene 'kitchen'"):
+        open_dataset("synthetic:kitchen")
