@@ -41,30 +41,15 @@ DEFAULT_TUM = Path(__file__).resolve().parents[2] / "shared" / "data" / "tum_fr1
 
 
 def read_tum(folder: Path, max_frames: int | None):
-    """(frames, intrinsics, (gt stamps, gt poses)) of a TUM folder: associations.txt (rgb first),
-    depth PNG / depth_scale (camera.json), groundtruth.txt."""
-    import cv2
-
-    from surfels.camera import Intrinsics, RGBDFrame
+    """(frames, intrinsics, (gt stamps, gt poses)) of a TUM folder, through the project's reader."""
+    from objectfusion.datasets import DatasetConfig, open_dataset
     from surfels.trajectory import read_tum_trajectory
 
-    cam = json.loads((folder / "camera.json").read_text())
-    K = Intrinsics(int(cam["width"]), int(cam["height"]), cam["fx"], cam["fy"], cam["cx"], cam["cy"])
-    scale = float(cam.get("depth_scale", 5000.0))
-    frames = []
-    for line in (folder / "associations.txt").read_text().splitlines():
-        f = line.split()
-        if not f or line.startswith("#"):
-            continue
-        if max_frames and len(frames) >= max_frames:
-            break
-        bgr = cv2.imread(str(folder / f[1]), cv2.IMREAD_COLOR)
-        raw = cv2.imread(str(folder / f[3]), cv2.IMREAD_UNCHANGED)
-        if bgr is None or raw is None:
-            raise FileNotFoundError(f"{folder}: cannot read {f[1]} or {f[3]}")
-        frames.append(RGBDFrame(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), raw.astype(np.float32) / scale, float(f[0]), len(frames)))
-    gt = read_tum_trajectory(folder / "groundtruth.txt")
-    return frames, K, gt
+    ds = open_dataset(folder, DatasetConfig(max_frames=max_frames or None))
+    frames = [f for f in ds]
+    for f in frames:
+        f.gt_pose = None  # the engines under test must not see the ground truth
+    return frames, ds.intrinsics, read_tum_trajectory(folder / "groundtruth.txt")
 
 
 def _look_at(eye, target, up=(0.0, -1.0, 0.0)):

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from objectfusion.configuration import ConfigError
 from objectfusion.datasets import DatasetConfig, DatasetError, open_dataset
+from objectfusion.run_folder import RunFolderError
 
 
 def _cmd_synth(args: argparse.Namespace) -> int:
@@ -116,13 +117,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    from objectfusion.run_folder import RunFolderError
     from objectfusion.viewer import serve
 
     try:
         serve(args.dir, host=args.host, port=args.port)
-    except RunFolderError as exc:
-        raise DatasetError(str(exc)) from None
     except KeyboardInterrupt:
         pass
     return 0
@@ -130,13 +128,8 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 def _cmd_export(args: argparse.Namespace) -> int:
     from objectfusion.export import export_run
-    from objectfusion.run_folder import RunFolderError
 
-    try:
-        written = export_run(args.dir, args.format, args.out)
-    except RunFolderError as exc:
-        raise DatasetError(str(exc)) from None
-    for path in written:
+    for path in export_run(args.dir, args.format, args.out):
         print(path)
     return 0
 
@@ -242,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(message)s")
     try:
         return int(args.func(args) or 0)
-    except (DatasetError, ConfigError) as exc:
+    except (DatasetError, ConfigError, RunFolderError) as exc:
         print(f"objectfusion {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 import cv2
 import numpy as np
@@ -46,8 +46,8 @@ CLASS_NAMES = ["background", *COCO80]
 class _Labels:
     """Ground-truth boxes and class masks by source frame index."""
 
-    boxes: callable
-    class_mask: callable
+    boxes: Callable[[int], list[dict]]
+    class_mask: Callable[[int], np.ndarray]
 
 
 def _labels_for(dataset) -> Optional[_Labels]:

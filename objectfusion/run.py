@@ -65,12 +65,6 @@ def build_detector(config: RunConfig, dataset: Dataset):
     return detection.create(name, **options)
 
 
-def _box_record(b) -> dict:
-    return {"x_left": b.x_left, "y_top": b.y_top, "width": b.width, "height": b.height,
-            "class_name": b.label if hasattr(b, "label") else b.class_name, "class_id": b.class_id,
-            "score": b.score, **({"target_id": b.target_id} if hasattr(b, "target_id") else {})}
-
-
 class _FrameImageWriter:
     """Per processed frame: segmentation masks and previews per strategy, and a thumbnail."""
 
@@ -118,7 +112,7 @@ def run(dataset_spec: str, out_dir: str | Path, config: RunConfig,
         def emit(processed: list[ProcessedFrame]) -> None:
             for p in processed:
                 det_log.write({"frame": p.index, "source_index": p.source_index, "timestamp": p.timestamp,
-                               "raw": [_box_record(d) for d in p.raw], "fused": [_box_record(b) for b in p.fused]})
+                               "raw": [d.to_dict() for d in p.raw], "fused": [b.to_dict() for b in p.fused]})
                 seg.write(p, colors.pop(p.index, None))
 
         for frame in tqdm(dataset, total=len(dataset), disable=not config.output.progress, desc="objectfusion",
