@@ -2,8 +2,10 @@
 
 Runs every method on the same frames, each in its own child process (so that peak memory, the
 child's max RSS, is per method), and prints ATE RMSE (rigid Umeyama alignment, TUM definition),
-frames/s over tracking + mapping (frame loading excluded), peak memory, and the speed ratio to
-Open3D's dense SLAM measured in the same run.
+frames/s over tracking + mapping (frame loading excluded), peak memory, the final surfel count, and
+the speed ratio to Open3D's dense SLAM measured in the same run. A diagnostic column gives each
+method's ATE with its timestamps shifted by the best offset in [-80, +40] ms (not the benchmark's
+measure, which is at zero offset).
 
 Datasets:
 - ``tum``: a TUM RGB-D folder (default ../shared/data/tum_fr1_xyz_250; all frames, 640x480).
@@ -11,8 +13,10 @@ Datasets:
   Uses ``objectfusion.synthetic.SyntheticSequence`` when importable, else an analytic textured
   box room (same noise model: sigma_z = 0.0012 + 0.0019 (z - 0.4)^2 m, Nguyen et al. 2012).
 
-Methods: ``surfels`` (SurfelSLAM, frame-to-model ICP + RGB, EF fusion), ``surfels_fullres`` (the
-same, tracking at full resolution against a full-resolution render: the pre-speed-up baseline), ``open3d`` (
+Methods: ``surfels`` (SurfelSLAM defaults: frame-to-model ICP + RGB at 320x240, EF fusion at
+320x240 for 640x480 frames), ``surfels_fullres`` (tracking and fusion at full resolution against a
+full-resolution render: the pre-speed-up baseline), ``surfels_fullres_fusion`` (today's tracker,
+fusion and map at full resolution, as EF), ``open3d`` (
 ``open3d.t.pipelines.slam.Model``: voxel 0.0058 m, 16^3 blocks, 40000 blocks, depth max 3 m,
 point-to-plane frame-to-model), ``odometry`` (chained frame-to-frame, ``surfels.odometry``).
 
@@ -201,18 +205,27 @@ def run_odometry(frames, K):
 
 def run_surfels_fullres(frames, K):
     """The engine as it was before the CPU speed-ups: tracking down to full resolution (3 levels,
-    10/5/4 iterations) against a full-resolution model render. Baseline for the speed-up ratio."""
-    from surfels.config import RenderConfig, SLAMConfig
+    10/5/4 iterations) against a full-resolution model render, and fusion at full resolution.
+    Baseline for the speed-up ratio."""
+    from surfels.config import FusionConfig, RenderConfig, SLAMConfig
     from surfels.tracking import TrackingConfig
 
     cfg = SLAMConfig(
         tracking=TrackingConfig(pyramid_levels=3, iterations=(10, 5, 4), finest_level=0, max_track_width=0),
         render=RenderConfig(track_at_finest_level=False),
+        fusion=FusionConfig(max_fuse_width=0),
     )
     return run_surfels(frames, K, cfg)
 
 
-METHODS = {"surfels": run_surfels, "surfels_fullres": run_surfels_fullres, "open3d": run_open3d, "odometry": run_odometry}
+def run_surfels_fullres_fusion(frames, K):
+    """Today's tracker, but fusion (and so the map) at the frames' full resolution, as EF does."""
+    from surfels.config import FusionConfig, SLAMConfig
+
+    return run_surfels(frames, K, SLAMConfig(fusion=FusionConfig(max_fuse_width=0)))
+
+
+METHODS = {"surfels": run_surfels, "surfels_fullres": run_surfels_fullres, "surfels_fullres_fusion": run_surfels_fullres_fusion, "open3d": run_open3d, "odometry": run_odometry}
 
 
 def bench_render(threads: int, repeats: int = 15) -> None:
@@ -268,6 +281,14 @@ def _child(method, dataset, args, queue):
     ts, poses, elapsed, extra = METHODS[method](frames, K)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     ate = ate_rmse(ts, poses, gt_t, gt_T)
+    # Diagnostic only (the figure above is the benchmark's, at zero offset): the ATE when the
+    # estimate's timestamps are shifted by the best offset in [-80, +40] ms. On TUM fr1 every
+    # method is best near -35 ms, i.e. the images lag the motion-capture clock by about a frame.
+    offsets = np.round(np.arange(-0.080, 0.0401, 0.005), 3)
+    by_offset = [ate_rmse(ts + o, poses, gt_t, gt_T)["ate_rmse_m"] for o in offsets]
+    best = int(np.argmin(by_offset))
+    extra["diag_best_offset_s"] = float(offsets[best])
+    extra["diag_ate_at_best_offset_m"] = float(by_offset[best])
     queue.put(
         {
             "dataset": dataset,
@@ -312,8 +333,8 @@ def main() -> None:
             p.join()
             rows.append(row)
             print(json.dumps(row), flush=True)
-    print("\n| dataset | method | frames | ATE RMSE (m) | frames/s | speed vs open3d | speed vs surfels_fullres | peak RSS (MB) |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("\n| dataset | method | frames | ATE RMSE (m) | frames/s | speed vs open3d | speed vs surfels_fullres | peak RSS (MB) | surfels | diag: ATE at best time offset |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for ds in args.datasets.split(","):
         ref = next((r for r in rows if r["dataset"] == ds and r["method"] == "open3d" and "fps" in r), None)
         base = next((r for r in rows if r["dataset"] == ds and r["method"] == "surfels_fullres" and "fps" in r), None)
@@ -325,7 +346,8 @@ def main() -> None:
             ratio_base = r["fps"] / base["fps"] if base else float("nan")
             print(
                 f"| {ds} ({r['data']}) | {r['method']} | {r['frames']} | {r['ate_rmse_m']:.5f} | {r['fps']:.2f} | {ratio:.2f}x "
-                f"| {ratio_base:.2f}x | {r['peak_rss_mb']:.0f} |"
+                f"| {ratio_base:.2f}x | {r['peak_rss_mb']:.0f} | {r.get('surfels', '-')} "
+                f"| {r['diag_ate_at_best_offset_m']:.5f} at {r['diag_best_offset_s'] * 1e3:+.0f} ms |"
             )
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))

@@ -76,8 +76,11 @@ slam:
     # Association: maximum angle between the measured and the model normal. Degrees (EF: ~28.6).
     assoc_normal_angle_deg: 30.0
     # Association search window half-size in pixels of the point-rendered index map (EF searches a
-    # 4x4 window of a 4x super-sampled map, about one pixel). 1 = 3x3 window.
-    assoc_window: 1
+    # 4x4 window of a 4x super-sampled map, about one pixel). A point render at the map's own
+    # density leaves about half of its pixels empty (centres collide), so a 3x3 window misses ~10
+    # % of the measurements that a surfel explains; 2 = 5x5 window (on TUM fr1/xyz it keeps the
+    # map ~30 % smaller at the same ATE).
+    assoc_window: 2
     # Averaging is applied only when the new radius <= (1 + delta) * the surfel's radius (EF:
     # 0.5).
     radius_delta: 0.5
@@ -91,6 +94,12 @@ slam:
     free_space_rel: 0.02
     # Create new surfels only at every n-th pixel in each direction (1 = full resolution, as EF).
     new_surfel_stride: 1
+    # Frames wider than this (pixels) are preprocessed and fused after halving their resolution
+    # until they fit (validity- and edge-aware 2x2 depth averaging, 2x2 colour averaging): a
+    # 640x480 frame is fused at 320x240, which makes fusion, cleaning and the map about 4x cheaper
+    # (the map holds ~4x fewer, 2x larger surfels). 0 = always fuse at full resolution, as EF
+    # does.
+    max_fuse_width: 320
 
   # How the map is rendered for tracking (the model prediction).
   render:
@@ -158,8 +167,15 @@ slam:
     # Failure threshold on the condition number of the (Jacobi-scaled) 6x6 normal equations.
     max_condition_number: 100000.0
     # Stop iterating a level when the update is smaller than this (norm of the se(3) vector, m /
-    # rad).
+    # rad). Superseded by the two per-part tests below (which stop earlier with their defaults);
+    # kept because old configs set it.
     convergence_eps: 1.0e-06
+    # Stop iterating a level when the Gauss-Newton update moves the camera by less than this
+    # (metres) AND rotates it by less than convergence_rotation_rad: further steps change the pose
+    # by far less than the sensor resolves, so easy frames use fewer iterations. 0 = never.
+    convergence_translation_m: 0.0001
+    # Rotation part of the test above (radians; 1e-4 rad moves a point 2 m away by 0.2 mm).
+    convergence_rotation_rad: 0.0001
     # Torch intra-op threads to use (process-wide setting, applied at construction); 0 = leave as
     # is.
     num_threads: 0
@@ -327,6 +343,23 @@ labelling:
   # A pixel inherits its grid sample's decision only when its surfel lies within this multiple of
   # the cluster radius of the sample's surfel; otherwise it is left unlabelled. Unitless.
   inherit_radius_factor: 1.5
+  # A surfel that several boxes select as their object takes one box's evidence: "smaller_box"
+  # (the box of smaller area wins: a cup's box inside the table's), or "nearest_core" (a box
+  # nested in another still wins over it; otherwise the box whose object core -- its selected
+  # surfels in no other box that does not contain it -- lies nearest in 3D: touching objects are
+  # split where they meet, and an occluder in front of an object, swept into that object's box,
+  # goes back to its own box). See labeller.resolve_observations.
+  overlap_rule: nearest_core
+  # A box counts as nested in another when at least this fraction of its area lies inside it.
+  # Unitless, (0, 1].
+  nested_fraction: 0.9
+  # A box "stands on" another (and wins over it like a nested box) when at least this fraction of
+  # the surfels it labels background are the other box's object (its support plane is the other
+  # object's top). Unitless, (0, 1].
+  support_fraction: 0.5
+  # At most this many core surfels per box go into the nearest-core Kd-tree (evenly subsampled).
+  # Count.
+  core_max_points: 1500
   # Boxes are shrunk by this many pixels on each side before use (detector boxes are loose).
   box_shrink_px: 0.0
   # Seed of the labeller's random generator (RANSAC samples).
@@ -372,6 +405,27 @@ labelling:
     # covers only part of the box loses to the object that spans it). See
     # clustering.box_fit_cluster_mask.
     selection: box_fit
+    # "box_fit" also keeps, besides the best cluster, every other cluster of the box with at least
+    # this fraction of the best one's in-box points and at least ``union_min_contained`` of its
+    # points inside the box: an object whose visible parts do not touch in 3D (a chair whose seat
+    # and backrest are separated in the image by the table edge in front of them) is kept whole;
+    # parts of neighbours swept in are given back by LabellingConfig.overlap_rule. 0 disables (one
+    # cluster, as in the paper). Unitless, [0, 1].
+    union_min_ratio: 0.3
+    # "box_fit" also keeps, besides the best cluster, every other cluster of the box with at least
+    # this fraction of the best one's in-box points and at least ``union_min_contained`` of its
+    # points inside the box: an object whose visible parts do not touch in 3D (a chair whose seat
+    # and backrest are separated in the image by the table edge in front of them) is kept whole;
+    # parts of neighbours swept in are given back by LabellingConfig.overlap_rule. 0 disables (one
+    # cluster, as in the paper). Unitless, [0, 1].
+    union_min_contained: 0.8
+    # "box_fit" weighs each cluster by w**2, w = exclusive_floor + (1 - exclusive_floor) x the
+    # fraction of its in-box points whose pixel lies in no other box (boxes that contain this one
+    # excepted): an occluder in front of the object, covered by its own box, is not taken for the
+    # object. 1 disables. Unitless, [0, 1].
+    exclusive_floor: 0.1
+    # Union members need at least this exclusive fraction. Unitless, [0, 1].
+    union_min_exclusive: 0.1
     # Also join 4-neighbours of the labeller's sample grid whose surfels are closer than this
     # (surfaces at a grazing angle are sampled sparsely in 3D but densely in the image). Metres; 0
     # disables (pure Kd-tree radius clustering).

@@ -28,6 +28,7 @@ from surfels.render import render_map
 from surfels.slam import FrameResult, SurfelSLAM
 
 from objectfusion.config import RunConfig, slam_config
+from objectfusion.image_scale import scale_boxes, upsample_nearest
 from objectfusion.labelling.labeller import SemanticLabeller, map_target_geometries
 from objectfusion.labelling.map_channels import ensure_label_channels, label_state, surfel_positions
 from objectfusion.labelling.segmentation import segment_render
@@ -145,12 +146,15 @@ class ObjectFusionPipeline:
         self.timings["targets_ms"].append((t1 - t0) * 1e3)
         for b in fused:
             self._target_scores[b.target_id] = b.score
-        # Label through a render of the whole map at the detection frame's pose (Algorithm 3).
+        # Label through a render of the whole map at the detection frame's pose (Algorithm 3), at
+        # the map's own resolution (the fusion resolution: one surfel per pixel there, so the
+        # render has no holes and costs 4x less than at 640x480 when fusion halves the frames).
         surfel_map = self.slam.map
-        render = render_map(surfel_map, pending.pose, self.intrinsics, splat_max=self.slam.config.render.splat_max)
+        K_map = self.slam.fuse_intrinsics
+        render = render_map(surfel_map, pending.pose, K_map, splat_max=self.slam.config.render.splat_max)
         state = label_state(surfel_map)
         positions = surfel_positions(surfel_map)
-        self.labeller.update(state, positions, render.index, render.vertex, fused)
+        self.labeller.update(state, positions, render.index, render.vertex, scale_boxes(fused, K_map.width / self.intrinsics.width))
         # Targets take their 3D extent from all their labelled surfels, not just this view's.
         alive = {t.id for t in self.targets.targets}
         for g in map_target_geometries(state, positions, self.config.segmentation.min_probability):
@@ -163,10 +167,11 @@ class ObjectFusionPipeline:
             if strategy == "global":
                 index = render.index
             else:
-                index = render_map(surfel_map, pending.pose, self.intrinsics, mask=self.slam.active_mask(),
+                index = render_map(surfel_map, pending.pose, K_map, mask=self.slam.active_mask(),
                                    splat_max=self.slam.config.render.splat_max).index
             cls, inst = segment_render(index, state, self.config.segmentation)
-            out.class_masks[strategy], out.instance_masks[strategy] = cls, inst
+            size = (self.intrinsics.height, self.intrinsics.width)
+            out.class_masks[strategy], out.instance_masks[strategy] = upsample_nearest(cls, size), upsample_nearest(inst, size)
         self.timings["segmentation_ms"].append((time.perf_counter() - t2) * 1e3)
         return out
 

@@ -61,8 +61,11 @@ class FusionConfig:
     # Association: maximum angle between the measured and the model normal. Degrees (EF: ~28.6).
     assoc_normal_angle_deg: float = 30.0
     # Association search window half-size in pixels of the point-rendered index map (EF searches a
-    # 4x4 window of a 4x super-sampled map, about one pixel). 1 = 3x3 window.
-    assoc_window: int = 1
+    # 4x4 window of a 4x super-sampled map, about one pixel). A point render at the map's own
+    # density leaves about half of its pixels empty (centres collide), so a 3x3 window misses ~10 %
+    # of the measurements that a surfel explains; 2 = 5x5 window (on TUM fr1/xyz it keeps the map
+    # ~30 % smaller at the same ATE).
+    assoc_window: int = 2
     # Averaging is applied only when the new radius <= (1 + delta) * the surfel's radius (EF: 0.5).
     radius_delta: float = 0.5
     # Remove unstable surfels that the live depth sees through (in front of the measured surface).
@@ -73,6 +76,11 @@ class FusionConfig:
     free_space_rel: float = 0.02
     # Create new surfels only at every n-th pixel in each direction (1 = full resolution, as EF).
     new_surfel_stride: int = 1
+    # Frames wider than this (pixels) are preprocessed and fused after halving their resolution
+    # until they fit (validity- and edge-aware 2x2 depth averaging, 2x2 colour averaging): a
+    # 640x480 frame is fused at 320x240, which makes fusion, cleaning and the map about 4x cheaper
+    # (the map holds ~4x fewer, 2x larger surfels). 0 = always fuse at full resolution, as EF does.
+    max_fuse_width: int = 320
 
 
 @dataclass

@@ -7,7 +7,9 @@ Per frame, at the tracked pose T_wc:
    at the surfels in a (2 w + 1)^2 window around it (EF searches the same ~1-pixel window of its
    4x super-sampled index map) and keeps the candidate nearest to its viewing ray among those whose
    depth differs by less than ``assoc_depth_abs + assoc_depth_rel * z`` and whose normal is within
-   ``assoc_normal_angle_deg`` of the measured one.
+   ``assoc_normal_angle_deg`` of the measured one. First only the pixel's own surfel is tested
+   (or, where no centre projects, the window's frontmost surfel, found by one max-pool); the
+   whole window is searched only for the pixels that fail.
 2. Update: each associated surfel takes the confidence-weighted average of itself and all its
    measurements, ``x <- (c x + sum a_i x_i) / (c + sum a_i)``, for position, normal (renormalised),
    colour and radius, counting only measurements whose radius is <= (1 + delta) times the surfel's
@@ -73,6 +75,23 @@ class SurfelFusion:
         perp2 = px * px + py * py + pz * pz - along * along
         return has & close & aligned, perp2
 
+    def _fill_slots(self, surfel_map: SurfelMap, index: torch.Tensor, R_wc: torch.Tensor, t_wc: torch.Tensor) -> torch.Tensor:
+        """(H*W,) int64: for every pixel of the flat index map, the index-map pixel ("slot") of its
+        candidate surfel: its own where a surfel projects there, else the nearest-depth surfel of
+        its (2 w + 1)^2 window (-1 where the window is empty). One max-pool, no per-pixel loop."""
+        h, w = self.intrinsics.height, self.intrinsics.width
+        k = self.cfg.assoc_window
+        has = index >= 0
+        if k == 0:
+            return torch.where(has, torch.arange(h * w, device=index.device), torch.full_like(index, -1))
+        hit = torch.nonzero(has).squeeze(1)
+        z = torch.full((h * w,), float("inf"), device=index.device)
+        z.index_copy_(0, hit, (surfel_map.position.index_select(0, index.index_select(0, hit)) - t_wc) @ R_wc[:, 2])
+        neg, arg = torch.nn.functional.max_pool2d(-z.view(1, 1, h, w), 2 * k + 1, stride=1, padding=k, return_indices=True)
+        arg = arg.view(-1)
+        slots = torch.where(has, torch.arange(h * w, device=index.device), arg)
+        return torch.where(torch.isfinite(neg.view(-1)) | has, slots, torch.full_like(slots, -1))
+
     def fuse(
         self,
         surfel_map: SurfelMap,
@@ -106,10 +125,14 @@ class SurfelFusion:
             ray = v_q / z_q[:, None]
             ray = ray / ray.norm(dim=1, keepdim=True)
             # Stage 1: the surfel that owns the measurement's own pixel (nearly always the nearest
-            # to its ray). Stage 2, only for pixels that failed: the rest of the window.
-            own = index.index_select(0, q)
+            # to its ray) or, where no surfel centre projects (about half the pixels of a point
+            # render at the map's own density), the frontmost surfel of the window. Stage 2, only
+            # for pixels that failed: the rest of the window.
+            own_slot = self._fill_slots(surfel_map, index, R_wc, t_wc).index_select(0, q)
+            own = index.index_select(0, own_slot.clamp(min=0))
+            own = torch.where(own_slot >= 0, own, torch.full_like(own, -1))
             ok0 = self._compatible(surfel_map, own, v_q, n_q, ray, tol, R_wc, t_wc)[0]
-            matched_slot = torch.where(ok0, q, matched_slot)
+            matched_slot = torch.where(ok0, own_slot, matched_slot)
             rest = torch.nonzero(~ok0).squeeze(1)
             if rest.numel() > 0 and self._ou.numel() > 1:
                 qr = q.index_select(0, rest)

@@ -63,6 +63,38 @@ def bilateral_filter_depth(depth: np.ndarray, diameter: int, sigma_depth: float,
     return np.where(valid > 0, f, 0.0).astype(np.float32)
 
 
+def fusion_levels(width: int, max_width: int) -> int:
+    """How many times a frame ``width`` pixels wide is halved to be at most ``max_width`` wide
+    (0 when ``max_width`` is 0 or the frame already fits)."""
+    levels = 0
+    while max_width > 0 and (width >> levels) > max_width:
+        levels += 1
+    return levels
+
+
+def downsample_frame(depth: np.ndarray, color: np.ndarray, levels: int, max_rel_jump: float = 0.03) -> tuple[np.ndarray, np.ndarray]:
+    """Halve an HxW depth (float32 metres, 0 = none) and HxWx3 uint8 RGB frame ``levels`` times.
+
+    Depth: the mean of the valid depths of each 2x2 block, none where the block straddles a depth
+    step (:func:`surfels.pyramid.downsample_depth`); colour: the 2x2 block mean. Both follow the
+    pixel-centre convention of :meth:`surfels.camera.Intrinsics.scaled` (coarse pixel u' is centred
+    at fine 2 u' + 0.5), so the result pairs with ``intrinsics.scaled(0.5 ** levels)``.
+    """
+    if levels <= 0:
+        return depth, color
+    import cv2
+
+    from surfels.pyramid import downsample_depth
+
+    d = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))
+    c = np.ascontiguousarray(color)
+    for _ in range(levels):
+        d = downsample_depth(d, max_rel_jump)
+        h, w = c.shape[0] // 2, c.shape[1] // 2
+        c = cv2.resize(c[: 2 * h, : 2 * w], (w, h), interpolation=cv2.INTER_AREA)
+    return d.numpy(), c
+
+
 class MeasurementBuilder:
     """Builds :class:`Measurement` s for one camera; per-pixel constants are computed once."""
 

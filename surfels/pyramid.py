@@ -51,15 +51,21 @@ def downsample_depth(depth: torch.Tensor, max_rel_jump: float = 0.03) -> torch.T
     block straddles a depth discontinuity (max - min > ``max_rel_jump`` * mean), because the
     average of a foreground and a background depth is a point on neither surface.
     """
-    d = _crop_even(depth)[None, None]
-    valid = (d > 0).to(d.dtype)
-    frac = F.avg_pool2d(valid, 2)
-    mean = F.avg_pool2d(d, 2) / frac.clamp(min=0.25)
-    big = F.max_pool2d(d, 2)
+    d = _crop_even(depth).to(torch.float32)
+    # The four pixels of every 2x2 block as four strided quarter-size images: a handful of
+    # elementwise kernels (3x faster on a CPU than four 2x2 pooling passes).
+    a, b, c, e = d[0::2, 0::2], d[0::2, 1::2], d[1::2, 0::2], d[1::2, 1::2]
+    va, vb, vc, ve = a > 0, b > 0, c > 0, e > 0
+    count = va.to(torch.float32) + vb + vc + ve
+    mean = (a + b + c + e) / count.clamp(min=1.0)
+    big = torch.maximum(torch.maximum(a, b), torch.maximum(c, e))
     # Minimum over valid pixels: invalid ones are lifted above every real depth first.
-    small = -F.max_pool2d(-(d + (1.0 - valid) * 1e9), 2)
-    ok = (frac > 0) & (big - small <= max_rel_jump * mean)
-    return torch.where(ok, mean, torch.zeros_like(mean))[0, 0]
+    lift = 1.0e9
+    small = torch.minimum(
+        torch.minimum(a + (~va) * lift, b + (~vb) * lift), torch.minimum(c + (~vc) * lift, e + (~ve) * lift)
+    )
+    ok = (count > 0) & (big - small <= max_rel_jump * mean)
+    return mean * ok
 
 
 def downsample_intensity(image: torch.Tensor, valid: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -84,15 +90,25 @@ def downsample_intensity(image: torch.Tensor, valid: torch.Tensor | None = None)
 
 def backproject_torch(depth: torch.Tensor, intrinsics: Intrinsics) -> torch.Tensor:
     """HxWx3 camera-frame vertex map (metres) from an HxW depth map; depth 0 gives (0, 0, 0)."""
+    return vertex_planes(depth, intrinsics).permute(1, 2, 0).contiguous()
+
+
+def vertex_planes(depth: torch.Tensor, intrinsics: Intrinsics) -> torch.Tensor:
+    """3xHxW camera-frame vertex map (x, y, z planes, metres) from an HxW depth map (0 = none).
+
+    Per-component planes keep every later per-pixel operation a contiguous 2-D kernel.
+    """
     h, w = depth.shape
-    v, u = torch.meshgrid(
-        torch.arange(h, dtype=torch.float32, device=depth.device),
-        torch.arange(w, dtype=torch.float32, device=depth.device),
-        indexing="ij",
-    )
-    x = (u - intrinsics.cx) * (depth / intrinsics.fx)
-    y = (v - intrinsics.cy) * (depth / intrinsics.fy)
-    return torch.stack([x, y, depth], dim=-1)
+    dev = depth.device
+    # Ray directions (x/z per column, y/z per row): one broadcast product per plane.
+    xr = (torch.arange(w, dtype=torch.float32, device=dev) - intrinsics.cx) / intrinsics.fx
+    yr = (torch.arange(h, dtype=torch.float32, device=dev) - intrinsics.cy) / intrinsics.fy
+    d = depth.to(torch.float32)
+    out = torch.empty((3, h, w), dtype=torch.float32, device=dev)
+    torch.mul(d, xr[None, :], out=out[0])
+    torch.mul(d, yr[:, None], out=out[1])
+    out[2] = d
+    return out
 
 
 def normals_from_vertices(vertex: torch.Tensor, valid: torch.Tensor, max_rel_jump: float = 0.05) -> tuple[torch.Tensor, torch.Tensor]:
@@ -103,12 +119,19 @@ def normals_from_vertices(vertex: torch.Tensor, valid: torch.Tensor, max_rel_jum
     Returns (normal, valid) where a pixel is valid only when its four neighbours are valid and lie
     within ``max_rel_jump`` * depth of it (no normals across depth discontinuities).
     """
-    h, w, _ = vertex.shape
-    n = torch.zeros_like(vertex)
-    ok = torch.zeros_like(valid)
+    n, ok = normal_planes(vertex.permute(2, 0, 1), valid, max_rel_jump)
+    return n.permute(1, 2, 0).contiguous(), ok
+
+
+def normal_planes(vertex: torch.Tensor, valid: torch.Tensor, max_rel_jump: float = 0.05) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`normals_from_vertices` on 3xHxW planes: returns (3xHxW unit normals, HxW valid);
+    invalid pixels have a zero normal."""
+    _, h, w = vertex.shape
+    n = torch.zeros((3, h, w), dtype=torch.float32, device=vertex.device)
+    ok = torch.zeros((h, w), dtype=torch.bool, device=vertex.device)
     if h < 3 or w < 3:
         return n, ok
-    V = vertex.permute(2, 0, 1).contiguous()  # 3 x H x W: per-component planes are fast 2-D kernels
+    V = vertex.contiguous()
     du = V[:, 1:-1, 2:] - V[:, 1:-1, :-2]
     dv = V[:, 2:, 1:-1] - V[:, :-2, 1:-1]
     c = V[:, 1:-1, 1:-1]
@@ -122,29 +145,39 @@ def normals_from_vertices(vertex: torch.Tensor, valid: torch.Tensor, max_rel_jum
     good = nb_valid & near & (norm > 1e-12)
     # Unit length, facing the camera, zero where not good: one scale factor per pixel.
     facing = cx * c[0] + cy * c[1] + cz * c[2]
-    scale = torch.where(good, torch.where(facing > 0, -1.0, 1.0) / norm.clamp(min=1e-12), torch.zeros_like(norm))
-    n[1:-1, 1:-1, 0] = cx * scale
-    n[1:-1, 1:-1, 1] = cy * scale
-    n[1:-1, 1:-1, 2] = cz * scale
+    scale = (1.0 - 2.0 * (facing > 0)) * good / norm.clamp(min=1e-12)
+    torch.mul(cx, scale, out=n[0, 1:-1, 1:-1])
+    torch.mul(cy, scale, out=n[1, 1:-1, 1:-1])
+    torch.mul(cz, scale, out=n[2, 1:-1, 1:-1])
     ok[1:-1, 1:-1] = good
     return n, ok
 
 
 def sobel_gradients(image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Image derivatives d/du and d/dv (per pixel) of an HxW image by the 3x3 Sobel operator / 8."""
-    x = F.pad(image[None, None].to(torch.float32), (1, 1, 1, 1), mode="replicate")
-    kx = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]], device=image.device) / 8.0
-    k = torch.stack([kx, kx.T])[:, None]
-    g = F.conv2d(x, k)[0]
-    return g[0], g[1]
+    """Image derivatives d/du and d/dv (per pixel) of an HxW image by the 3x3 Sobel operator / 8
+    (replicated border)."""
+    x = F.pad(image[None, None].to(torch.float32), (1, 1, 1, 1), mode="replicate")[0, 0]
+    # Separable: central difference along one axis, [1 2 1] smoothing along the other.
+    dx = x[:, 2:] - x[:, :-2]
+    dy = x[2:, :] - x[:-2, :]
+    gu = (dx[:-2] + dx[2:] + 2.0 * dx[1:-1]) * 0.125
+    gv = (dy[:, :-2] + dy[:, 2:] + 2.0 * dy[:, 1:-1]) * 0.125
+    return gu, gv
 
 
 def erode_valid(valid: torch.Tensor, radius: int = 1) -> torch.Tensor:
     """Shrink a bool mask by ``radius`` pixels (a pixel stays True only if its square neighbourhood is)."""
-    x = (~valid)[None, None].to(torch.float32)
+    h, w = valid.shape
     k = 2 * radius + 1
-    grown = F.max_pool2d(F.pad(x, (radius,) * 4, value=1.0), k, stride=1)[0, 0]
-    return grown < 0.5
+    x = F.pad(valid[None, None].to(torch.uint8), (radius,) * 4, value=0)[0, 0].bool()
+    # Separable AND: along rows, then along columns.
+    rows = x[:, 0:w]
+    for i in range(1, k):
+        rows = rows & x[:, i : i + w]
+    out = rows[0:h]
+    for i in range(1, k):
+        out = out & rows[i : i + h]
+    return out
 
 
 def to_tensor(array: np.ndarray | torch.Tensor, device: torch.device | str = "cpu") -> torch.Tensor:

@@ -177,8 +177,9 @@ def render_map(
 
     Splatting is done in screen space after a point z-buffer: every pixel that is empty, or whose
     depth is behind a neighbour's by more than ``occlusion_margin``, takes the nearest disc among
-    the point-render winners within ``splat_max`` pixels whose disc its ray hits. This touches only
-    those pixels (a few percent), instead of ``(2 splat_max + 1)**2`` candidates per surfel.
+    the point-render winners within ``splat_max`` pixels whose disc its ray hits. The frontmost
+    neighbour's disc is tried first (one test per pixel); only the pixels it does not resolve test
+    all ``(2 splat_max + 1)**2 - 1`` neighbours.
     """
     if splat_max < 0:
         raise ValueError(f"render_map: splat_max must be >= 0, got {splat_max}")
@@ -223,36 +224,51 @@ def render_map(
         eff = torch.full((h * w,), float("inf"), device=dev)
         eff.index_copy_(0, hit, z + penalty)
         far = eff.view(1, 1, h, w)
-        nearest = -torch.nn.functional.max_pool2d(-far, k, stride=1, padding=splat_max).view(-1)
+        # The frontmost point winner within the kernel, and where it is (a flat pixel index).
+        neg_near, arg = torch.nn.functional.max_pool2d(-far, k, stride=1, padding=splat_max, return_indices=True)
+        nearest = -neg_near.view(-1)
         suspect = torch.nonzero(far.view(-1) > nearest * (1.0 + occlusion_margin)).squeeze(1)
         if suspect.numel() > 0:
-            # Per-pixel camera-frame data of the point winners, to read the neighbours' discs.
+            # Stage 1: a suspect pixel takes its frontmost neighbour's disc when its ray hits that
+            # disc in front of what it shows (one disc test per pixel; this decides most of them).
+            # Stage 2: the pixels still unresolved test every neighbour's disc and take the
+            # nearest hit, so a farther surface never shows through a foreground gap that some
+            # other neighbour's disc covers.
             slot = torch.full((h * w,), -1, dtype=torch.int64, device=dev)
             slot.index_copy_(0, hit, torch.arange(hit.numel(), device=dev))
-            su, sv = suspect % w, suspect // w
-            rng = torch.arange(-splat_max, splat_max + 1, device=dev)
-            ov, ou = torch.meshgrid(rng, rng, indexing="ij")
-            keep = (ou != 0) | (ov != 0)
-            ou, ov = ou[keep], ov[keep]
-            nu = (su[:, None] + ou[None, :]).clamp_(0, w - 1)
-            nv = (sv[:, None] + ov[None, :]).clamp_(0, h - 1)
-            nslot = slot.index_select(0, (nv * w + nu).view(-1)).view(nu.shape)
-            has = nslot >= 0
-            safe = nslot.clamp(min=0).view(-1)
-            c_n = centre_c.index_select(0, safe).view(*nu.shape, 3)
-            n_n = normal_c.index_select(0, safe).view(*nu.shape, 3)
-            r_n = radius.index_select(0, safe).view(nu.shape)
-            srx = ray_x.index_select(0, su)[:, None]
-            sry = ray_y.index_select(0, sv)[:, None]
-            zn, on_n = _ray_disc_depth(srx, sry, c_n, n_n, r_n, near)
-            zn = torch.where(on_n & has, zn + penalty.index_select(0, safe).view(nu.shape), torch.full_like(zn, float("inf")))
-            best_z, best_k = zn.min(dim=1)
-            own = far.view(-1).index_select(0, suspect)
-            better = best_z < own
+            far_flat = far.view(-1)
+            nslot = slot.index_select(0, arg.view(-1).index_select(0, suspect))
+            zn, on_n = _ray_disc_depth(
+                ray_x.index_select(0, suspect % w), ray_y.index_select(0, suspect // w),
+                centre_c.index_select(0, nslot), normal_c.index_select(0, nslot), radius.index_select(0, nslot), near,
+            )
+            better = on_n & (zn + penalty.index_select(0, nslot) < far_flat.index_select(0, suspect))
             take = suspect[better]
-            best_slot = nslot.gather(1, best_k[:, None]).squeeze(1)[better]
-            idx_img[take] = win_rows.index_select(0, best_slot)
-            depth_img[take] = best_z[better] - penalty.index_select(0, best_slot)
+            idx_img[take] = win_rows.index_select(0, nslot[better])
+            depth_img[take] = zn[better]
+            rest = suspect[~better]
+            if rest.numel() > 0:
+                su, sv = rest % w, rest // w
+                rng = torch.arange(-splat_max, splat_max + 1, device=dev)
+                ov, ou = torch.meshgrid(rng, rng, indexing="ij")
+                keep = (ou != 0) | (ov != 0)
+                ou, ov = ou[keep], ov[keep]
+                nu = (su[:, None] + ou[None, :]).clamp_(0, w - 1)
+                nv = (sv[:, None] + ov[None, :]).clamp_(0, h - 1)
+                nslot = slot.index_select(0, (nv * w + nu).view(-1)).view(nu.shape)
+                has = nslot >= 0
+                safe = nslot.clamp(min=0).view(-1)
+                c_n = centre_c.index_select(0, safe).view(*nu.shape, 3)
+                n_n = normal_c.index_select(0, safe).view(*nu.shape, 3)
+                r_n = radius.index_select(0, safe).view(nu.shape)
+                zn, on_n = _ray_disc_depth(ray_x.index_select(0, su)[:, None], ray_y.index_select(0, sv)[:, None], c_n, n_n, r_n, near)
+                zn = torch.where(on_n & has, zn + penalty.index_select(0, safe).view(nu.shape), torch.full_like(zn, float("inf")))
+                best_z, best_k = zn.min(dim=1)
+                better = best_z < far_flat.index_select(0, rest)
+                take = rest[better]
+                best_slot = nslot.gather(1, best_k[:, None]).squeeze(1)[better]
+                idx_img[take] = win_rows.index_select(0, best_slot)
+                depth_img[take] = best_z[better] - penalty.index_select(0, best_slot)
 
     # Dense per-pixel gathers (index_select is much faster than scattering 3-vectors on CPU).
     valid = idx_img >= 0

@@ -28,7 +28,7 @@ from surfels.camera import Intrinsics, RGBDFrame
 from surfels.config import SLAMConfig
 from surfels.fusion import SurfelFusion, clean_map
 from surfels.map import SurfelMap
-from surfels.preprocess import MeasurementBuilder
+from surfels.preprocess import MeasurementBuilder, downsample_frame, fusion_levels
 from surfels.records import MapRender
 from surfels.render import render_map
 
@@ -69,8 +69,10 @@ class SurfelSLAM:
             raise RuntimeError(f"SLAMConfig.device is {config.device!r} but CUDA is not available")
         self.device = dev
         self.map = SurfelMap(config.map.initial_capacity, dev, config.map.growth_factor)
-        self._measure = MeasurementBuilder(intrinsics, config.fusion, dev)
-        self._fusion = SurfelFusion(intrinsics, config.fusion, config.map, dev)
+        self._fuse_levels = fusion_levels(intrinsics.width, config.fusion.max_fuse_width)
+        self.fuse_intrinsics = intrinsics.scaled(0.5**self._fuse_levels) if self._fuse_levels else intrinsics
+        self._measure = MeasurementBuilder(self.fuse_intrinsics, config.fusion, dev)
+        self._fusion = SurfelFusion(self.fuse_intrinsics, config.fusion, config.map, dev)
         self._tracker = None
         if config.pose_source == "tracking":
             from surfels.tracking import FrameToModelTracker
@@ -125,9 +127,12 @@ class SurfelSLAM:
             )
 
         t = time.perf_counter()
-        meas = self._measure.build(frame.depth, frame.color)
+        depth_f, color_f = downsample_frame(frame.depth, frame.color, self._fuse_levels)
+        meas = self._measure.build(depth_f, color_f)
         stats["ms_preprocess"] = (time.perf_counter() - t) * 1e3
-        n_depth = int(meas.has_depth.sum())
+        # Counted at the frame's own resolution, so that min_depth_pixels means the same whatever
+        # resolution fusion runs at.
+        n_depth = int(meas.has_depth.sum()) * 4**self._fuse_levels
         stats["depth_pixels"] = n_depth
 
         pose: np.ndarray

@@ -41,15 +41,15 @@ import torch.nn.functional as F
 
 from surfels.camera import Intrinsics
 from surfels.pyramid import (
-    backproject_torch,
     downsample_depth,
     downsample_intensity,
     erode_valid,
     intensity_from_rgb,
     level_intrinsics,
-    normals_from_vertices,
+    normal_planes,
     sobel_gradients,
     to_tensor,
+    vertex_planes,
 )
 from surfels.records import MapRender
 from surfels.trajectory import rotation_angle_deg
@@ -100,7 +100,15 @@ class TrackingConfig:
     # Failure threshold on the condition number of the (Jacobi-scaled) 6x6 normal equations.
     max_condition_number: float = 1.0e5
     # Stop iterating a level when the update is smaller than this (norm of the se(3) vector, m / rad).
+    # Superseded by the two per-part tests below (which stop earlier with their defaults); kept
+    # because old configs set it.
     convergence_eps: float = 1.0e-6
+    # Stop iterating a level when the Gauss-Newton update moves the camera by less than this
+    # (metres) AND rotates it by less than convergence_rotation_rad: further steps change the pose
+    # by far less than the sensor resolves, so easy frames use fewer iterations. 0 = never.
+    convergence_translation_m: float = 1.0e-4
+    # Rotation part of the test above (radians; 1e-4 rad moves a point 2 m away by 0.2 mm).
+    convergence_rotation_rad: float = 1.0e-4
     # Torch intra-op threads to use (process-wide setting, applied at construction); 0 = leave as is.
     num_threads: int = 0
     # Resolution cap of the finest tracked level (pixels of image width); 0 = off. When the
@@ -231,7 +239,7 @@ class _LiveLevel:
 
     vertex: torch.Tensor  # 3 x N metres
     normal: torch.Tensor  # 3 x N unit
-    intensity: torch.Tensor  # N float [0, 1]
+    intensity: torch.Tensor | None  # N float [0, 1] (None without the RGB term)
     n_depth: int  # valid depth pixels at this level
 
 
@@ -239,46 +247,50 @@ class _LiveLevel:
 class _ModelLevel:
     """Rendered model at one pyramid level, in the render camera frame.
 
-    ``vn`` stacks vertex and normal per pixel as rows (6 x (H*W + 1)). Pixels without a surfel, and the
-    extra last row that out-of-image projections point at, hold a vertex far away so that the
-    distance test rejects them without a separate validity lookup.
+    ``table`` holds per pixel the vertex (rows 0-2) and normal (rows 3-5) of a grid padded by one
+    pixel on every side: 6 x ((H + 2) * (W + 2)). Border pixels and pixels without a surfel hold a
+    vertex far away (so the distance test rejects them without a separate validity lookup) and a
+    zero normal (so their Jacobian rows vanish); projections outside the image are clamped onto
+    the border. ``photo`` is 1 x 4 x H x W: intensity, fx * dI/du, fy * dI/dv (the image gradient
+    already scaled by the focal lengths, as the Jacobian needs it) and gradient validity.
     """
 
     intrinsics: Intrinsics
-    vn: torch.Tensor
-    photo: torch.Tensor | None  # 1 x 4 x H x W: intensity, d/du, d/dv, gradient validity
+    table: torch.Tensor
+    photo: torch.Tensor | None
 
 
 _FAR = 1.0e6  # metres: "no surfel here"
-
-
-def _huber_weights(r: torch.Tensor, sigma: float, k: float) -> torch.Tensor:
-    """Huber IRLS weights for residuals r with scale sigma: 1 inside k*sigma, k*sigma/|r| outside."""
-    c = k * sigma
-    return (c / r.abs().clamp(min=1e-12)).clamp_(max=1.0)
+# The robust residual scale is the median of at most this many residuals (a fixed stride through
+# the level's points): the median of 20k samples is within about 1 % of the full one.
+_SIGMA_SAMPLES = 20000
 
 
 def _robust_sigma(r: torch.Tensor, mask: torch.Tensor, floor: float) -> float:
     """1.4826 * median(|r|) over masked residuals (on a strided subset of ~20k), at least ``floor``."""
-    step = max(1, r.numel() // 20000)
+    step = max(1, r.numel() // _SIGMA_SAMPLES)
     vals = r[::step][mask[::step]].abs()
     if vals.numel() == 0:
         return floor
     return max(floor, 1.4826 * float(vals.median()))
 
 
-def _normal_equations(a: tuple, p: tuple, r: torch.Tensor, w: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
-    """(J^T W J, J^T W r) for rows J = [a, p x a] (a, p: 3-tuples of N-vectors), residuals r and
-    weights w (0 = unused).
+def _huber_weights_(abs_r: torch.Tensor, sigma: float, k: float, scale: float, mask: torch.Tensor) -> torch.Tensor:
+    """In place on ``abs_r`` (|residuals|): scale * Huber IRLS weight (1 inside k*sigma, k*sigma/|r|
+    outside), 0 where ``mask`` is False."""
+    return abs_r.reciprocal_().mul_(k * sigma * scale).clamp_(max=scale).mul_(mask)
 
-    One 7 x N matrix M = [J | r]^T and one product (M * w) M^T: a single BLAS pass instead of 28
-    separate reductions.
-    """
-    ax, ay, az = a
-    px, py, pz = p
-    M = torch.stack([ax, ay, az, py * az - pz * ay, pz * ax - px * az, px * ay - py * ax, r])
-    A = ((M * w) @ M.T).to(torch.float64).cpu().numpy()
-    return A[:6, :6], A[:6, 6]
+
+def _fill_cross_(out: torch.Tensor, p: torch.Tensor, a: torch.Tensor) -> None:
+    """out (3 x N, written in place) = p x a for 3 x N p and a (six fused kernels, no temporaries)."""
+    torch.mul(p[1], a[2], out=out[0]).addcmul_(p[2], a[1], value=-1.0)
+    torch.mul(p[2], a[0], out=out[1]).addcmul_(p[0], a[2], value=-1.0)
+    torch.mul(p[0], a[1], out=out[2]).addcmul_(p[1], a[0], value=-1.0)
+
+
+def _weighted_gram(M: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """(M * w) M^T for the 7 x N matrix M = [J | r]^T: J^T W J, J^T W r and r^T W r in one product."""
+    return torch.mm(M * w, M.T)
 
 
 class FrameToModelTracker:
@@ -298,27 +310,27 @@ class FrameToModelTracker:
 
     # ---------------------------------------------------------------- pyramids
 
-    def _live_pyramid(self, depth: torch.Tensor, intensity: torch.Tensor) -> list[_LiveLevel]:
+    def _live_pyramid(self, depth: torch.Tensor, intensity: torch.Tensor | None) -> list[_LiveLevel]:
         cfg = self.config
         levels = []
         d, img = depth, intensity
         for lvl in range(cfg.pyramid_levels):
             if lvl > 0:
                 d = downsample_depth(d)
-                img, _ = downsample_intensity(img)
+                if img is not None:
+                    img, _ = downsample_intensity(img)
             if lvl < cfg.finest_level:
                 levels.append(None)
                 continue
-            K = self._live_intrinsics[lvl]
             dvalid = d > 0
-            vert = backproject_torch(d, K)
-            nrm, nvalid = normals_from_vertices(vert, dvalid)
-            keep = (dvalid & nvalid).reshape(-1)
+            vert = vertex_planes(d, self._live_intrinsics[lvl])
+            nrm, keep = normal_planes(vert, dvalid)  # keep implies valid depth here and at the 4 neighbours
+            idx = keep.reshape(-1).nonzero().squeeze(1)
             levels.append(
                 _LiveLevel(
-                    vertex=vert.reshape(-1, 3)[keep].T.contiguous(),
-                    normal=nrm.reshape(-1, 3)[keep].T.contiguous(),
-                    intensity=img.reshape(-1)[keep],
+                    vertex=vert.reshape(3, -1).index_select(1, idx),
+                    normal=nrm.reshape(3, -1).index_select(1, idx),
+                    intensity=None if img is None else img.reshape(-1).index_select(0, idx),
                     n_depth=int(dvalid.sum()),
                 )
             )
@@ -348,11 +360,15 @@ class FrameToModelTracker:
         T_rw = _rigid_inverse(np.asarray(model.T_wc, dtype=np.float64))
         R = torch.as_tensor(T_rw[:3, :3], dtype=torch.float32, device=device)
         t = torch.as_tensor(T_rw[:3, 3], dtype=torch.float32, device=device)
-        valid = model.index.to(device) >= 0
-        vert_w = model.vertex.to(device=device, dtype=torch.float32)
-        nrm_w = model.normal.to(device=device, dtype=torch.float32)
+        h, w = model.index.shape
+        # Into the render camera frame, as 3 x H x W planes (one matrix product each).
+        vert = torch.addmm(t[:, None], R, model.vertex.to(device=device, dtype=torch.float32).reshape(-1, 3).T)
+        nrm = R @ model.normal.to(device=device, dtype=torch.float32).reshape(-1, 3).T
+        # Pixels with no surfel or a degenerate normal never associate.
+        valid = (model.index.to(device) >= 0).reshape(-1) & ((nrm * nrm).sum(0) > 0.25)
+        vert, nrm, valid = vert.reshape(3, h, w), nrm.reshape(3, h, w), valid.reshape(h, w)
         img = intensity_from_rgb(model.color.to(device)) if cfg.use_rgb else None
-        img_valid = valid
+        img_valid = model.index.to(device) >= 0
         Ks = [None] * base + level_intrinsics(model.intrinsics, cfg.pyramid_levels - base)
         levels = [None] * base
         for lvl in range(base, cfg.pyramid_levels):
@@ -360,99 +376,110 @@ class FrameToModelTracker:
                 # Geometry: plain 2x subsampling keeps real surface samples (no averaging across
                 # occlusion edges) and costs nothing; the coarse lookup is off by half a fine pixel,
                 # which only changes which nearby sample a point associates with.
-                s = slice(0, (vert_w.shape[0] // 2) * 2, 2), slice(0, (vert_w.shape[1] // 2) * 2, 2)
-                vert_w, nrm_w, valid = vert_w[s], nrm_w[s], valid[s]
+                s = slice(0, (vert.shape[1] // 2) * 2, 2), slice(0, (vert.shape[2] // 2) * 2, 2)
+                vert, nrm, valid = vert[:, s[0], s[1]], nrm[:, s[0], s[1]], valid[s]
                 if img is not None:
                     img, img_valid = downsample_intensity(img, img_valid)
             if lvl < cfg.finest_level:
                 levels.append(None)
                 continue
+            K = Ks[lvl]
+            lh, lw = valid.shape
+            table = torch.empty((6, lh + 2, lw + 2), dtype=torch.float32, device=device)
+            table[:3] = _FAR
+            table[3:] = 0.0
+            table[:3, 1:-1, 1:-1] = torch.where(valid, vert, _FAR)
+            torch.mul(nrm, valid, out=table[3:, 1:-1, 1:-1])
             photo = None
             if img is not None:
                 gu, gv = sobel_gradients(img)
                 gvalid = erode_valid(img_valid, 1)
-                photo = torch.stack([img, gu, gv, gvalid.to(torch.float32)])[None]
-            vert = vert_w.reshape(-1, 3) @ R.T + t  # into the render camera frame
-            nrm = nrm_w.reshape(-1, 3) @ R.T
-            # Pixels with no surfel or a degenerate normal never associate.
-            ok = valid.reshape(-1) & (nrm.norm(dim=-1) > 0.5)
-            vn = torch.cat([vert, nrm], dim=-1)
-            vn = torch.where(ok[:, None], vn, torch.full_like(vn, _FAR))
-            vn = torch.cat([vn, torch.full_like(vn[:1], _FAR)]).T.contiguous()
-            levels.append(_ModelLevel(intrinsics=Ks[lvl], vn=vn, photo=photo))
+                photo = torch.stack([img, gu * K.fx, gv * K.fy, gvalid.to(torch.float32)])[None]
+            levels.append(_ModelLevel(intrinsics=K, table=table.reshape(6, -1), photo=photo))
         return levels
 
     # ---------------------------------------------------------------- one Gauss-Newton step
 
     def _linearise(self, live: _LiveLevel, mdl: _ModelLevel, T_rc: np.ndarray):
         """Normal equations of the current estimate at one level. Returns (H, g, stats); H is None
-        when fewer than 6 pairs associate."""
+        when fewer than 6 pairs associate. stats hold 0-dim tensors where a float is costly
+        (see :meth:`_final_stats`)."""
         cfg = self.config
         dev = live.vertex.device
-        R = torch.as_tensor(T_rc[:3, :3], dtype=torch.float32, device=dev)
-        t = torch.as_tensor(T_rc[:3, 3], dtype=torch.float32, device=dev)
         K = mdl.intrinsics
         W, Hh = K.width, K.height
+        n_pts = live.vertex.shape[1]
 
-        p = torch.addmm(t[:, None], R, live.vertex)  # 3 x N live points in the render camera frame
-        px, py, pz = p[0], p[1], p[2]
-        inv_z = 1.0 / pz.clamp(min=1e-6)
-        u = px * inv_z * K.fx + K.cx
-        v = py * inv_z * K.fy + K.cy
-        ui = torch.round(u)
-        vi = torch.round(v)
-        inb = (pz > 1e-6) & (ui >= 0) & (ui <= W - 1) & (vi >= 0) & (vi <= Hh - 1)
-        lin = torch.where(inb, vi * W + ui, torch.full_like(ui, W * Hh)).to(torch.int64)
+        # One product gives the live points in the render camera frame (rows 0-2) and the
+        # numerators of their projection, fx x + cx z and fy y + cy z (rows 3-4).
+        Kp = np.array([[K.fx, 0.0, K.cx], [0.0, K.fy, K.cy]])
+        Rt = np.concatenate([T_rc[:3, :3], T_rc[:3, 3:4]], axis=1)
+        A = torch.as_tensor(np.concatenate([Rt, Kp @ Rt]), dtype=torch.float32, device=dev)  # 5 x 4
+        P = torch.addmm(A[:, 3:], A[:, :3], live.vertex)
+        p, pz = P[:3], P[2]
+        inv_z = pz.clamp(min=1e-6).reciprocal_()
+        uv = P[3:5] * inv_z  # 2 x N pixel coordinates in the render
+        # Nearest pixel, clamped onto the table's one-pixel border (which never associates);
+        # points behind the camera go to border pixel 0.
+        uvi = uv.round().clamp_(min=-1.0)
+        uvi[0].clamp_(max=W)
+        uvi[1].clamp_(max=Hh)
+        lin = torch.add(uvi[0], uvi[1], alpha=W + 2).add_(W + 3).mul_(pz > 1e-6).to(torch.int64)
 
-        qn = mdl.vn.index_select(1, lin)  # 6 x N model vertex and normal at the projected pixel
-        nx, ny, nz = qn[3], qn[4], qn[5]
-        dx, dy, dz = px - qn[0], py - qn[1], pz - qn[2]
-        r_icp = dx * nx + dy * ny + dz * nz
-        nl = R @ live.normal
+        Q = mdl.table.index_select(1, lin)  # 6 x N model vertex and normal at the projected pixel
+        n = Q[3:6]
+        diff = p - Q[:3]
+        M = torch.empty((7, n_pts), dtype=torch.float32, device=dev)  # [J | r]^T of the ICP term
+        r_icp = torch.sum(diff * n, 0, out=M[6])
+        Rl = A[:3, :3]
         cos_thr = math.cos(math.radians(cfg.normal_threshold_deg))
-        inlier = ((dx * dx + dy * dy + dz * dz) < cfg.dist_threshold_m**2) & ((nl[0] * nx + nl[1] * ny + nl[2] * nz) > cos_thr)
+        inlier = ((diff * diff).sum(0) < cfg.dist_threshold_m**2) & (((Rl @ live.normal) * n).sum(0) > cos_thr)
         n_in = int(inlier.sum())
         stats = {"inliers": n_in}
         if n_in < 6:
             return None, None, stats
 
-        fin = inlier.to(torch.float32)
-        r_icp = r_icp * fin  # finite everywhere (far vertices give large but finite values)
         sig_icp = _robust_sigma(r_icp, inlier, cfg.icp_sigma_floor_m)
-        w_icp = _huber_weights(r_icp, sig_icp, cfg.huber_k) * fin
-        # Zero the Jacobian rows of rejected pairs (their normals may be _FAR).
-        H_icp, g_icp = _normal_equations((nx * fin, ny * fin, nz * fin), (px, py, pz), r_icp, w_icp)
-        stats["icp_rmse_m"] = math.sqrt(float((r_icp * r_icp).sum()) / n_in)
-        scale_icp = cfg.icp_weight / sig_icp**2
-        H = scale_icp * H_icp
-        g = scale_icp * g_icp
+        stats["icp_sq_sum"] = torch.dot(r_icp * inlier, r_icp)
+        # Rejected pairs keep their (finite) Jacobian rows: a weight of 0 removes them.
+        w_icp = _huber_weights_(r_icp.abs(), sig_icp, cfg.huber_k, cfg.icp_weight / sig_icp**2, inlier)
+        M[:3] = n
+        _fill_cross_(M[3:6], p, n)
+        A77 = _weighted_gram(M, w_icp)
 
         if mdl.photo is not None:
-            # Bilinear samples of model intensity and gradient at the projected live points;
-            # rejected pairs are sent outside the image (zero padding, validity 0).
-            gu = torch.where(inlier, u * (2.0 / max(W - 1, 1)) - 1.0, torch.full_like(u, -2.0))
-            gv = torch.where(inlier, v * (2.0 / max(Hh - 1, 1)) - 1.0, torch.full_like(v, -2.0))
-            grid = torch.stack([gu, gv], dim=-1)
-            s = F.grid_sample(mdl.photo, grid[None, None], mode="bilinear", padding_mode="zeros", align_corners=True)
-            s = s[0, :, 0]  # 4 x N
-            r_rgb = s[0] - live.intensity
-            ok_rgb = (s[3] > 0.999) & (r_rgb.abs() < cfg.rgb_max_residual)
+            # Bilinear samples of model intensity and (focal-scaled) gradient at the projected
+            # live points; only ICP inliers take part (a weight of 0 for the rest).
+            grid = torch.empty((1, 1, n_pts, 2), dtype=torch.float32, device=dev)
+            torch.mul(uv.T, torch.tensor([2.0 / max(W - 1, 1), 2.0 / max(Hh - 1, 1)], device=dev), out=grid[0, 0])
+            grid.sub_(1.0)
+            s = F.grid_sample(mdl.photo, grid, mode="bilinear", padding_mode="zeros", align_corners=True)[0, :, 0]
+            Mr = torch.empty((7, n_pts), dtype=torch.float32, device=dev)
+            r_rgb = torch.sub(s[0], live.intensity, out=Mr[6])
+            abs_rgb = r_rgb.abs()
+            ok_rgb = inlier & (s[3] > 0.999) & (abs_rgb < cfg.rgb_max_residual)
             n_rgb = int(ok_rgb.sum())
             stats["rgb_pixels"] = n_rgb
             if n_rgb >= 6:
-                fr = ok_rgb.to(torch.float32)
-                r_rgb = r_rgb * fr
-                # grad(I) . dpi/dp for pi(p) = (fx x/z + cx, fy y/z + cy).
-                a = s[1] * (K.fx * inv_z)
-                b = s[2] * (K.fy * inv_z)
-                c = -(a * px + b * py) * inv_z
                 sig_rgb = _robust_sigma(r_rgb, ok_rgb, cfg.rgb_sigma_floor)
-                w_rgb = _huber_weights(r_rgb, sig_rgb, cfg.huber_k) * fr
-                H_rgb, g_rgb = _normal_equations((a, b, c), (px, py, pz), r_rgb, w_rgb)
-                H = H + H_rgb / sig_rgb**2
-                g = g + g_rgb / sig_rgb**2
-                stats["rgb_rmse"] = math.sqrt(float((r_rgb * r_rgb).sum()) / n_rgb)
-        return H, g, stats
+                stats["rgb_sq_sum"] = torch.dot(r_rgb * ok_rgb, r_rgb)
+                w_rgb = _huber_weights_(abs_rgb, sig_rgb, cfg.huber_k, 1.0 / sig_rgb**2, ok_rgb)
+                # grad(I) . dpi/dp for pi(p) = (fx x/z + cx, fy y/z + cy):
+                # (fx Iu / z, fy Iv / z, -(fx Iu x + fy Iv y) / z^2).
+                torch.mul(s[1:3], inv_z, out=Mr[:2])
+                torch.mul(Mr[0], p[0], out=Mr[2]).addcmul_(Mr[1], p[1]).mul_(inv_z).neg_()
+                _fill_cross_(Mr[3:6], p, Mr[:3])
+                A77 = A77 + _weighted_gram(Mr, w_rgb)
+        A77 = A77.to(torch.float64).cpu().numpy()
+        return A77[:6, :6], A77[:6, 6], stats
+
+    @staticmethod
+    def _final_stats(last: dict) -> dict:
+        """Floats of the last linearisation's statistics (RMSEs over its inliers)."""
+        out = {"inliers": last.get("inliers", 0), "rgb_pixels": last.get("rgb_pixels", 0)}
+        out["icp_rmse_m"] = math.sqrt(float(last["icp_sq_sum"]) / out["inliers"]) if "icp_sq_sum" in last else float("nan")
+        out["rgb_rmse"] = math.sqrt(float(last["rgb_sq_sum"]) / out["rgb_pixels"]) if "rgb_sq_sum" in last else float("nan")
+        return out
 
     # ---------------------------------------------------------------- public API
 
@@ -480,15 +507,16 @@ class FrameToModelTracker:
             stats["T_wc_estimate"] = T_est if T_est is not None else T_init.copy()
             return TrackingResult(T_wc=T_init.copy(), ok=False, reason=reason, stats=stats)
 
-        d = to_tensor(depth, device).to(torch.float32)
-        d = torch.where(torch.isfinite(d) & (d >= cfg.depth_min_m) & (d <= cfg.depth_max_m), d, torch.zeros_like(d))
+        # A copy (nan_to_num) with non-finite and out-of-range depths set to 0 (NaN fails both tests).
+        d = torch.nan_to_num(to_tensor(depth, device).to(torch.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        d.mul_((d >= cfg.depth_min_m) & (d <= cfg.depth_max_m))
         n_depth = int((d > 0).sum())
         if n_depth < cfg.min_depth_pixels:
             return fail("no depth", {"depth_pixels": n_depth})
         if int((model.index >= 0).sum()) < cfg.min_inliers:
             return fail("no model", {"depth_pixels": n_depth})
 
-        intensity = intensity_from_rgb(to_tensor(color, device))
+        intensity = intensity_from_rgb(to_tensor(color, device)) if cfg.use_rgb else None
         live = self._live_pyramid(d, intensity)
         mdl = self._model_pyramid(model, device)
 
@@ -505,7 +533,9 @@ class FrameToModelTracker:
                     return fail("too few inliers", {"inliers": last["inliers"], "level": lvl, "iterations": iterations})
                 xi = self._solve(H, g)
                 T_rc = se3_exp(xi) @ T_rc
-                if np.linalg.norm(xi) < cfg.convergence_eps:
+                if np.linalg.norm(xi) < cfg.convergence_eps or (
+                    np.linalg.norm(xi[:3]) < cfg.convergence_translation_m and np.linalg.norm(xi[3:]) < cfg.convergence_rotation_rad
+                ):
                     break
 
         T_wc = np.asarray(model.T_wc, dtype=np.float64) @ T_rc
@@ -514,12 +544,13 @@ class FrameToModelTracker:
         T_wc[:3, :3] = U @ Vt
         delta = np.linalg.inv(T_init) @ T_wc
         finest = live[cfg.finest_level]
+        last = self._final_stats(last)
         stats = {
-            "inliers": last.get("inliers", 0),
-            "inlier_ratio": last.get("inliers", 0) / max(finest.n_depth, 1),
-            "icp_rmse_m": last.get("icp_rmse_m", float("nan")),
-            "rgb_rmse": last.get("rgb_rmse", float("nan")),
-            "rgb_pixels": last.get("rgb_pixels", 0),
+            "inliers": last["inliers"],
+            "inlier_ratio": last["inliers"] / max(finest.n_depth, 1),
+            "icp_rmse_m": last["icp_rmse_m"],
+            "rgb_rmse": last["rgb_rmse"],
+            "rgb_pixels": last["rgb_pixels"],
             "iterations": iterations,
             "condition_number": self._condition_number(H),
             "translation_jump_m": float(np.linalg.norm(delta[:3, 3])),

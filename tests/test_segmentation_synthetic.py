@@ -35,10 +35,13 @@ def test_multi_preset_perfect_boxes_ground_truth_poses():
             cm.add(frame.extras["class_mask"], cls)
     m = cm.metrics()
     object_ious = [v for k, v in m["iou"].items() if k != 0]
-    # Measured (2026-12-12): mean IoU 0.75, object classes 0.92 0.86 0.47 0.01 0.73 1.0 0.92 0.96 (the
-    # chairs touching the table and a plant occluded by a chair are where Algorithm 3 fails).
-    assert m["mean_iou"] >= 0.7, m["iou"]
-    assert float(np.median(object_ious)) >= 0.85, m["iou"]
+    # Measured (2026-12-17, box-fit selection with cluster union, exclusivity and the nearest-core
+    # overlap rule): mean IoU 0.86, object classes 0.92 0.87 0.73 0.77 0.78 1.0 0.76 0.94. The
+    # paper's rule alone (largest cluster, smaller box wins) gave 0.75 with a chair at 0.47 and a
+    # plant occluded by it at 0.01. The target is 0.9; what is left: the laptop's base is
+    # removed as its box's dominant plane, and chair legs and backrests are thin.
+    assert m["mean_iou"] >= 0.85, m["iou"]
+    assert min(object_ious) >= 0.7, m["iou"]
     assert m["pixel_accuracy"] >= 0.9
     geo = map_target_geometries(label_state(slam.map), surfel_positions(slam.map))
     assert len(geo) >= 7 and all(g.n_surfels > 0 and np.all(g.extent >= 0) for g in geo)

@@ -69,7 +69,10 @@ def largest_cluster_mask(points: np.ndarray, radius: float, min_size: int = 1, b
 
 
 def box_fit_cluster_mask(points: np.ndarray, pixel_uv: np.ndarray, box_xyxy, radius: float, min_size: int = 1,
-                         backend: str = "scipy", extra_edges: np.ndarray | None = None) -> np.ndarray:
+                         backend: str = "scipy", extra_edges: np.ndarray | None = None,
+                         union_min_ratio: float = 0.0, union_min_contained: float = 1.0,
+                         exclusive: np.ndarray | None = None, exclusive_floor: float = 1.0,
+                         union_min_exclusive: float = 0.0) -> np.ndarray:
     """(N,) bool mask (points inside the box only) of the Euclidean cluster that best explains the
     detection box.
 
@@ -81,6 +84,18 @@ def box_fit_cluster_mask(points: np.ndarray, pixel_uv: np.ndarray, box_xyxy, rad
     number of points inside the box, ``fit`` the IoU between the pixel rectangle of those points
     and the box (x0, y0, x1, y1) and ``contained = n_in / size``. Clusters with fewer than
     ``min_size`` points inside are not candidates; all False when none is left.
+
+    Union (``union_min_ratio`` > 0): the other candidate clusters with at least ``union_min_ratio``
+    x the best cluster's n_in points inside the box and ``contained >= union_min_contained`` are
+    kept too. The visible parts of one object need not touch in 3D (an occluder in front can cut
+    it in two); a cluster mostly inside the box and not much smaller than the best is more likely
+    another part of the object than clutter.
+
+    Exclusivity (``exclusive`` (N,) bool: the point's pixel lies in no other box of the frame
+    except boxes that contain this one): the score is multiplied by ``w**2``, ``w = floor + (1 -
+    floor) x excl`` with ``excl`` the exclusive fraction of the cluster's in-box points, and union
+    members need ``excl >= union_min_exclusive``. An occluder in front of the object, which the
+    box of the occluder also covers, then loses to the object even when it fills more of the box.
     """
     labels = euclidean_clusters(points, radius, backend, extra_edges)
     if labels.size == 0:
@@ -107,8 +122,16 @@ def box_fit_cluster_mask(points: np.ndarray, pixel_uv: np.ndarray, box_xyxy, rad
         union = np.nan_to_num((u1 - u0) * (v1 - v0)) + (x1 - x0) * (y1 - y0) - inter
     fit = inter / np.maximum(union, 1e-9)
     contained = n_in / np.maximum(size, 1)
-    score = np.where(n_in >= max(1, min_size), n_in * fit ** 2 * contained ** 2, -1.0)
+    excl = np.ones(c)
+    if exclusive is not None:
+        excl = np.bincount(li, weights=np.asarray(exclusive, dtype=bool)[inside], minlength=c) / np.maximum(n_in, 1)
+    weight = exclusive_floor + (1.0 - exclusive_floor) * excl
+    score = np.where(n_in >= max(1, min_size), n_in * fit ** 2 * contained ** 2 * weight ** 2, -1.0)
     best = int(np.argmax(score))
     if score[best] < 0:
         return np.zeros(len(labels), dtype=bool)
-    return (labels == best) & inside
+    chosen = np.arange(c) == best
+    if union_min_ratio > 0:
+        chosen |= ((score >= 0) & (n_in >= union_min_ratio * n_in[best]) & (contained >= union_min_contained)
+                   & (excl >= union_min_exclusive))
+    return chosen[labels] & inside

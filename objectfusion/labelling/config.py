@@ -51,6 +51,21 @@ class ClusterConfig:
     # x squared IoU of the cluster's pixel rectangle with the box: an intruding neighbour that
     # covers only part of the box loses to the object that spans it). See clustering.box_fit_cluster_mask.
     selection: Literal["largest", "box_fit"] = "box_fit"
+    # "box_fit" also keeps, besides the best cluster, every other cluster of the box with at least
+    # this fraction of the best one's in-box points and at least ``union_min_contained`` of its
+    # points inside the box: an object whose visible parts do not touch in 3D (a chair whose seat
+    # and backrest are separated in the image by the table edge in front of them) is kept whole;
+    # parts of neighbours swept in are given back by LabellingConfig.overlap_rule. 0 disables
+    # (one cluster, as in the paper). Unitless, [0, 1].
+    union_min_ratio: float = 0.3
+    union_min_contained: float = 0.8
+    # "box_fit" weighs each cluster by w**2, w = exclusive_floor + (1 - exclusive_floor) x the
+    # fraction of its in-box points whose pixel lies in no other box (boxes that contain this
+    # one excepted): an occluder in front of the object, covered by its own box, is not taken for
+    # the object. 1 disables. Unitless, [0, 1].
+    exclusive_floor: float = 0.1
+    # Union members need at least this exclusive fraction. Unitless, [0, 1].
+    union_min_exclusive: float = 0.1
     # Also join 4-neighbours of the labeller's sample grid whose surfels are closer than this
     # (surfaces at a grazing angle are sampled sparsely in 3D but densely in the image). Metres;
     # 0 disables (pure Kd-tree radius clustering).
@@ -93,6 +108,23 @@ class LabellingConfig:
     # A pixel inherits its grid sample's decision only when its surfel lies within this multiple
     # of the cluster radius of the sample's surfel; otherwise it is left unlabelled. Unitless.
     inherit_radius_factor: float = 1.5
+    # A surfel that several boxes select as their object takes one box's evidence:
+    # "smaller_box" (the box of smaller area wins: a cup's box inside the table's), or
+    # "nearest_core" (a box nested in another still wins over it; otherwise the box whose object
+    # core -- its selected surfels in no other box that does not contain it -- lies nearest in
+    # 3D: touching objects are split where they meet, and an occluder in front of an object,
+    # swept into that object's box, goes back to its own box). See labeller.resolve_observations.
+    overlap_rule: Literal["smaller_box", "nearest_core"] = "nearest_core"
+    # A box counts as nested in another when at least this fraction of its area lies inside it.
+    # Unitless, (0, 1].
+    nested_fraction: float = 0.9
+    # A box "stands on" another (and wins over it like a nested box) when at least this fraction
+    # of the surfels it labels background are the other box's object (its support plane is the
+    # other object's top). Unitless, (0, 1].
+    support_fraction: float = 0.5
+    # At most this many core surfels per box go into the nearest-core Kd-tree (evenly subsampled).
+    # Count.
+    core_max_points: int = 1500
     # Boxes are shrunk by this many pixels on each side before use (detector boxes are loose).
     box_shrink_px: float = 0.0
     # Seed of the labeller's random generator (RANSAC samples).

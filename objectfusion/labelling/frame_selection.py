@@ -44,6 +44,9 @@ class FrameSelection:
     box:       (E,) int64 number of the box (position in the list passed in).
     is_object: (E,) bool True = object evidence of that box, False = background evidence.
     planes:    per box the removed plane or None.
+    pixel:     (E,) int64 flat pixel index (row * W + column) of each entry, or None.
+    vertex:    the HxWx3 vertex map the entries were read from (world metres; a reference, not a
+               copy), or None: with ``pixel`` it gives each entry's 3D point (``points``).
 
     Entries are ordered box by box, each box's in row-major pixel order (``box_rows`` gives the
     lists of the per-box ``select_box_surfels(..., unique=False)``).
@@ -53,11 +56,49 @@ class FrameSelection:
     box: np.ndarray
     is_object: np.ndarray
     planes: list[PlaneFit | None]
+    pixel: np.ndarray | None = None
+    vertex: np.ndarray | None = None
+
+    def points(self, mask: np.ndarray | None = None) -> np.ndarray | None:
+        """(E', 3) float world points of the entries (those of ``mask`` when given), or None."""
+        if self.pixel is None or self.vertex is None:
+            return None
+        pix = self.pixel if mask is None else self.pixel[mask]
+        return self.vertex.reshape(-1, 3)[pix]
 
     def box_rows(self, b: int) -> tuple[np.ndarray, np.ndarray]:
         """(object rows, background rows) of box ``b``, non-unique, in pixel order."""
         mine = self.box == b
         return self.rows[mine & self.is_object], self.rows[mine & ~self.is_object]
+
+
+def nested_boxes(boxes_xyxy: np.ndarray, fraction: float) -> np.ndarray:
+    """(B, B) bool: [a, b] = box a has at least ``fraction`` of its area inside box b (a != b).
+    boxes_xyxy: (B, 4) pixels (x0, y0, x1, y1)."""
+    xy = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
+    iw = np.clip(np.minimum(xy[:, None, 2], xy[None, :, 2]) - np.maximum(xy[:, None, 0], xy[None, :, 0]), 0, None)
+    ih = np.clip(np.minimum(xy[:, None, 3], xy[None, :, 3]) - np.maximum(xy[:, None, 1], xy[None, :, 1]), 0, None)
+    area = np.maximum((xy[:, 2] - xy[:, 0]) * (xy[:, 3] - xy[:, 1]), 1e-9)
+    out = iw * ih >= fraction * area[:, None]
+    np.fill_diagonal(out, False)
+    return out
+
+
+def other_box_mask(boxes_xyxy, fraction: float) -> np.ndarray:
+    """(B, B) bool: [b, c] = box c counts against box b's exclusivity: c != b and c does not
+    contain b (``nested_boxes``). A sample of box b inside such a box is not exclusive to b."""
+    xy = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
+    out = ~nested_boxes(xy, fraction)
+    np.fill_diagonal(out, False)
+    return out
+
+
+def exclusive_samples(uv: np.ndarray, others_xyxy: np.ndarray) -> np.ndarray:
+    """(N,) bool: pixel (u, v) of each sample lies in none of the boxes others_xyxy (M, 4)."""
+    out = np.ones(len(uv), dtype=bool)
+    for x0, y0, x1, y1 in np.asarray(others_xyxy, dtype=np.float64).reshape(-1, 4):
+        out &= ~((uv[:, 0] >= x0) & (uv[:, 0] < x1) & (uv[:, 1] >= y0) & (uv[:, 1] < y1))
+    return out
 
 
 @dataclass
@@ -173,6 +214,9 @@ def select_frame_surfels(index: np.ndarray, vertex: np.ndarray, boxes_xyxy: Sequ
         g_in = (g_v >= box[blk, 1]) & (g_v < box[blk, 3]) & (g_u >= box[blk, 0]) & (g_u < box[blk, 2])
     nb = len(ids)
     g_ver = vertex_flat[prow * w_img + pcol].astype(np.float64)
+    # The boxes each box's exclusivity is counted against (all boxes passed in, as per box).
+    xy_all = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
+    others = other_box_mask(xy_all, cfg.nested_fraction)
 
     # --- cluster radius per box: spacing_factor x a quantile of the grid-neighbour spacing ----
     ok = g_valid & g_in
@@ -262,6 +306,15 @@ def select_frame_surfels(index: np.ndarray, vertex: np.ndarray, boxes_xyxy: Sequ
         else:
             inside = s_in[rest]
             li_ = labels[inside]
+            excl_s = np.ones(len(rest), dtype=bool)
+            uv_rest = uv[rest]
+            for j in range(nb):
+                o_xy = xy_all[others[ids[j]]]
+                if len(o_xy):
+                    sl = slice(r_start[j], r_start[j] + n_rest[j])
+                    excl_s[sl] = exclusive_samples(uv_rest[sl], o_xy)
+            excl = np.bincount(li_, weights=excl_s[inside], minlength=n_comp) / np.maximum(
+                np.bincount(li_, minlength=n_comp), 1)
             u, v = uv[rest, 0], uv[rest, 1]
             n_in = np.bincount(li_, minlength=n_comp)
             u0 = np.full(n_comp, np.inf)
@@ -280,11 +333,19 @@ def select_frame_surfels(index: np.ndarray, vertex: np.ndarray, boxes_xyxy: Sequ
                 union = np.nan_to_num((u1 - u0) * (v1 - v0)) + (bx1 - bx0) * (by1 - by0) - inter
             fit = inter / np.maximum(union, 1e-9)
             contained = n_in / np.maximum(size, 1)
-            score = np.where(n_in >= max(1, cc.min_cluster_size), n_in * fit ** 2 * contained ** 2, -1.0)
+            weight = cc.exclusive_floor + (1.0 - cc.exclusive_floor) * excl
+            score = np.where(n_in >= max(1, cc.min_cluster_size), n_in * fit ** 2 * contained ** 2 * weight ** 2, -1.0)
             best = _first_max_per_block(score, comp_box, nb)
             good = best >= 0
             good[good] = score[best[good]] >= 0
-            keep = good[r_box] & (labels == best[r_box]) & inside
+            chosen = np.zeros(n_comp, dtype=bool)
+            chosen[best[good]] = True
+            if cc.union_min_ratio > 0:  # the other parts of the object (clustering.box_fit_cluster_mask)
+                ok_box = good[comp_box]
+                ref = n_in[np.where(ok_box, best[comp_box], 0)]
+                chosen |= (ok_box & (score >= 0) & (n_in >= cc.union_min_ratio * ref) & (contained >= cc.union_min_contained)
+                           & (excl >= cc.union_min_exclusive))
+            keep = chosen[labels] & inside
         obj[rest[keep]] = True
     g_obj = np.zeros(len(blk), dtype=bool)
     g_obj[sample[obj]] = True
@@ -293,11 +354,12 @@ def select_frame_surfels(index: np.ndarray, vertex: np.ndarray, boxes_xyxy: Sequ
     ph = np.array([p.r1 - p.r0 for p in P], np.int64)
     pw = np.array([p.c1 - p.c0 for p in P], np.int64)
     # Per box: the cell of each pixel row / column (small vectors), the box's pixels by slicing.
-    cells, idx, ver = [], [], []
+    cells, idx, ver, pix = [], [], [], []
     for j, p in enumerate(P):
         ci = np.clip((np.arange(p.r0, p.r1) - p.f0) // p.s, 0, p.gh - 1)
         cj = np.clip((np.arange(p.c0, p.c1) - p.e0) // p.s, 0, p.gw - 1)
         cells.append((start[j] + ci[:, None] * p.gw + cj[None, :]).ravel())
+        pix.append((np.arange(p.r0, p.r1)[:, None] * w_img + np.arange(p.c0, p.c1)[None, :]).ravel())
         idx.append(index[p.r0:p.r1, p.c0:p.c1].ravel())
         ver.append(vertex[p.r0:p.r1, p.c0:p.c1].reshape(-1, 3))
     cell, idx, ver = np.concatenate(cells), np.concatenate(idx), np.concatenate(ver)
@@ -318,4 +380,4 @@ def select_frame_surfels(index: np.ndarray, vertex: np.ndarray, boxes_xyxy: Sequ
     # Entries box by box, in pixel order.
     order = np.flatnonzero(is_obj | is_bg)
     box_ids = np.asarray(ids, dtype=np.int64)
-    return FrameSelection(idx[order], box_ids[xb[order]], is_obj[order], planes)
+    return FrameSelection(idx[order], box_ids[xb[order]], is_obj[order], planes, np.concatenate(pix)[order], vertex)

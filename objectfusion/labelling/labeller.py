@@ -25,11 +25,12 @@ from typing import Any, Sequence
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from objectfusion.labelling.clustering import box_fit_cluster_mask, largest_cluster_mask
 from objectfusion.labelling.config import LabellingConfig
 from objectfusion.labelling.label_fusion import BACKGROUND, NUM_CLASSES, LabelState, fuse_observations
-from objectfusion.labelling.frame_selection import FrameSelection, select_frame_surfels
+from objectfusion.labelling.frame_selection import FrameSelection, exclusive_samples, nested_boxes, other_box_mask, select_frame_surfels
 from objectfusion.labelling.plane_ransac import PlaneFit, fit_plane_border_seeded
 
 
@@ -104,10 +105,11 @@ def segment_box_points(points: np.ndarray, pixel_uv: np.ndarray, box_xyxy, cfg: 
     return out
 
 
-def _object_among(points, uv, box_xyxy, cfg: LabellingConfig, rng, radius, grid_edges=None,
+def _object_among(points, uv, box_xyxy, cfg: LabellingConfig, rng, radius, grid_edges=None, others_xyxy=None,
                   ) -> tuple[np.ndarray, PlaneFit | None]:
     """(mask of object points, removed plane or None) among points of the box and its ring;
-    grid_edges: optional (E, 2) pairs of point indices also joined when clustering."""
+    grid_edges: optional (E, 2) pairs of point indices also joined when clustering; others_xyxy:
+    optional (M, 4) boxes against which exclusivity is counted ("box_fit")."""
     plane = fit_plane_border_seeded(points, uv, box_xyxy, cfg.ransac, rng)
     cc = cfg.cluster
     # "largest" clusters the box's own points (the paper); "box_fit" also the ring around the box,
@@ -127,7 +129,10 @@ def _object_among(points, uv, box_xyxy, cfg: LabellingConfig, rng, radius, grid_
         if cc.selection == "largest":
             keep = largest_cluster_mask(points[rest], radius, cc.min_cluster_size, cc.backend, edges)
         elif cc.selection == "box_fit":
-            keep = box_fit_cluster_mask(points[rest], uv[rest], box_xyxy, radius, cc.min_cluster_size, cc.backend, edges)
+            excl = None if others_xyxy is None else exclusive_samples(uv[rest], others_xyxy)
+            keep = box_fit_cluster_mask(points[rest], uv[rest], box_xyxy, radius, cc.min_cluster_size, cc.backend, edges,
+                                        cc.union_min_ratio, cc.union_min_contained, excl, cc.exclusive_floor,
+                                        cc.union_min_exclusive)
         else:
             raise ValueError(f"ClusterConfig.selection: expected 'largest' or 'box_fit', got {cc.selection!r}")
         mask[rest[keep]] = True
@@ -142,22 +147,28 @@ class BoxSelection:
     object_rows: np.ndarray
     background_rows: np.ndarray
     plane: PlaneFit | None
+    # unique=False only: (M,) int64 flat pixel index (row * W + column) of each entry.
+    object_pixels: np.ndarray | None = None
+    background_pixels: np.ndarray | None = None
 
 
 def select_box_surfels(index: np.ndarray, vertex: np.ndarray, box_xyxy, cfg: LabellingConfig,
-                       rng: np.random.Generator, unique: bool = True) -> BoxSelection:
+                       rng: np.random.Generator, unique: bool = True, others_xyxy=None) -> BoxSelection:
     """Algorithm 3 for one box on a render: index HxW int64 surfel ids (-1 none), vertex HxWx3
     world metres, box (x0, y0, x1, y1) pixels (clipped to the image). The ring of the RANSAC
     border band around the box is read too (seeds only; it is never labelled).
 
     unique=False skips the de-duplication (rows then repeat once per pixel of a surfel, and a
     surfel may be in both lists): the caller resolves them, as ``SemanticLabeller.update`` does
-    for all boxes at once."""
+    for all boxes at once.
+
+    others_xyxy: optional (M, 4) the frame's other boxes that do not contain this one: grid
+    samples inside them are not exclusive to this box (``ClusterConfig.exclusive_floor``)."""
     h_img, w_img = index.shape
     x0, y0, x1, y1 = box_xyxy
     sh = cfg.box_shrink_px
     x0, y0, x1, y1 = x0 + sh, y0 + sh, x1 - sh, y1 - sh
-    empty = BoxSelection(np.zeros(0, np.int64), np.zeros(0, np.int64), None)
+    empty = BoxSelection(np.zeros(0, np.int64), np.zeros(0, np.int64), None, np.zeros(0, np.int64), np.zeros(0, np.int64))
     c0, r0 = max(0, int(math.floor(x0))), max(0, int(math.floor(y0)))
     c1, r1 = min(w_img, int(math.ceil(x1))), min(h_img, int(math.ceil(y1)))
     if c1 - c0 < 2 or r1 - r0 < 2:
@@ -207,7 +218,7 @@ def select_box_surfels(index: np.ndarray, vertex: np.ndarray, box_xyxy, cfg: Lab
         e = np.concatenate(e)
         e = e[(e >= 0).all(axis=1)]
         grid_edges = e[np.linalg.norm(pts[e[:, 0]] - pts[e[:, 1]], axis=1) <= cfg.cluster.grid_edge_max_m]
-    obj, plane = _object_among(pts, uv, (x0, y0, x1, y1), cfg, rng, radius, grid_edges)
+    obj, plane = _object_among(pts, uv, (x0, y0, x1, y1), cfg, rng, radius, grid_edges, others_xyxy)
     g_obj = np.zeros((gh, gw), dtype=bool)
     g_obj[gi[obj], gj[obj]] = True
 
@@ -227,7 +238,8 @@ def select_box_surfels(index: np.ndarray, vertex: np.ndarray, box_xyxy, cfg: Lab
     is_obj = valid & close & samp_obj & ~on_plane
     is_bg = valid & ~is_obj & (on_plane | (close & ~samp_obj))
     if not unique:
-        return BoxSelection(idx[is_obj], idx[is_bg], plane)
+        pix = np.arange(r0, r1)[:, None] * w_img + np.arange(c0, c1)[None, :]
+        return BoxSelection(idx[is_obj], idx[is_bg], plane, pix[is_obj], pix[is_bg])
     object_rows = np.unique(idx[is_obj])
     background_rows = np.setdiff1d(np.unique(idx[is_bg]), object_rows, assume_unique=True)
     return BoxSelection(object_rows, background_rows, plane)
@@ -238,17 +250,21 @@ def select_frame_surfels_per_box(index: np.ndarray, vertex: np.ndarray, boxes_xy
     """``frame_selection.select_frame_surfels`` computed box after box with ``select_box_surfels``:
     the readable reference of the batched version (same result for the same generator state),
     and the path for clustering backends other than scipy."""
-    rows, box, is_obj, planes = [], [], [], []
+    rows, box, is_obj, pixel, planes = [], [], [], [], []
+    xy_all = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
+    others = other_box_mask(xy_all, cfg.nested_fraction)
     for b, xyxy in enumerate(boxes_xyxy):
-        sel = select_box_surfels(index, vertex, xyxy, cfg, rng, unique=False)
+        sel = select_box_surfels(index, vertex, xyxy, cfg, rng, unique=False, others_xyxy=xy_all[others[b]])
         planes.append(sel.plane)
-        for r, o in ((sel.object_rows, True), (sel.background_rows, False)):
+        for r, px, o in ((sel.object_rows, sel.object_pixels, True), (sel.background_rows, sel.background_pixels, False)):
             rows.append(np.asarray(r, dtype=np.int64))
+            pixel.append(np.asarray(px, dtype=np.int64))
             box.append(np.full(len(r), b, dtype=np.int64))
             is_obj.append(np.full(len(r), o))
     if not rows:
         return FrameSelection(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, bool), planes)
-    return FrameSelection(np.concatenate(rows), np.concatenate(box), np.concatenate(is_obj), planes)
+    return FrameSelection(np.concatenate(rows), np.concatenate(box), np.concatenate(is_obj), planes,
+                          np.concatenate(pixel), vertex)
 
 
 @dataclass
@@ -392,17 +408,109 @@ class SemanticLabeller:
                                  positions[torch.from_numpy(rows).to(positions.device)], frame_tid, class_of)
 
 
+def contested_object_losers(sel: FrameSelection, boxes: Sequence[LabelBox], cfg: LabellingConfig) -> np.ndarray | None:
+    """Entries to drop under ``overlap_rule="nearest_core"``: (E,) bool, True for the object
+    entries of a surfel that another box selects too and wins; None when nothing is contested.
+
+    Among the boxes that select a surfel as object, a box that contains (``nested_fraction``)
+    another claimant loses to it (the cup's box beats the table's). The others compete by 3D
+    distance from the surfel to each box's object core: the box's selected surfels whose pixel
+    lies in no other box except the boxes that contain it. Touching objects are thus split where
+    they meet (each side is nearer its own core), and an occluder swept into an occluded object's
+    box goes back to its own box (in 3D it lies next to its own core, far from the object behind).
+    A claimant without core loses to one with a core; equal distances go to the smaller box.
+    Cost: one Kd-tree per involved box over at most ``core_max_points`` core points, one query per
+    contested surfel.
+    """
+    n = len(boxes)
+    if sel.pixel is None or sel.vertex is None or n < 2 or n > 62:
+        return None
+    oi = np.flatnonzero(sel.is_object)
+    if not len(oi):
+        return None
+    key = sel.rows[oi] * n + sel.box[oi]
+    uk, first = np.unique(key, return_index=True)  # one (surfel, box) pair each, first pixel of it
+    urow, ubox = uk // n, uk % n
+    same = urow[1:] == urow[:-1]
+    multi = np.r_[same, False] | np.r_[False, same]
+    if not multi.any():
+        return None
+    c_row, c_box, c_entry = urow[multi], ubox[multi], oi[first[multi]]
+    xy = np.array([b.xyxy for b in boxes], dtype=np.float64)
+    nested = nested_boxes(xy, cfg.nested_fraction)
+    area = (xy[:, 2] - xy[:, 0]) * (xy[:, 3] - xy[:, 1])
+    # "a stands on b": most of the background of box a (its support plane and what is behind) is
+    # b's object: a laptop's box whose table top is the table box's object. Like nesting, a wins.
+    inner = nested.copy()
+    pairs = np.unique(np.stack([c_box[:-1], c_box[1:]], 1)[c_row[1:] == c_row[:-1]], axis=0)
+    if len(pairs):
+        bi = np.flatnonzero(~sel.is_object)
+        bg_rows = {b: np.unique(sel.rows[bi[sel.box[bi] == b]]) for b in np.unique(pairs).tolist()}
+        ob_rows = {b: np.unique(sel.rows[oi[sel.box[oi] == b]]) for b in np.unique(pairs).tolist()}
+        for a, b in pairs.tolist():
+            for x, y in ((a, b), (b, a)):
+                bg = bg_rows[x]
+                if len(bg) and np.isin(bg, ob_rows[y], assume_unique=True).sum() >= cfg.support_fraction * len(bg):
+                    inner[x, y] = True
+    # A claimant is dominated when another claimant of the same surfel is inner to it.
+    children = (inner.T.astype(np.int64) << np.arange(n, dtype=np.int64)[None, :]).sum(axis=1)  # bit a of [b]: a inner to b
+    starts = np.flatnonzero(np.r_[True, c_row[1:] != c_row[:-1]])
+    claim = np.bitwise_or.reduceat(np.int64(1) << c_box, starts)
+    seg = np.repeat(np.arange(len(starts)), np.diff(np.r_[starts, len(c_row)]))
+    dominated = (claim[seg] & children[c_box]) != 0
+    # Distance of each claimed surfel (its first pixel) to its box's object core.
+    pts = sel.vertex.reshape(-1, 3)
+    w = sel.vertex.shape[1]
+    dist = np.full(len(c_row), np.inf)
+    for b in np.unique(c_box[~dominated]).tolist():
+        eb = oi[sel.box[oi] == b]
+        px = sel.pixel[eb]
+        u, v = px % w, px // w
+        outside = np.ones(len(eb), dtype=bool)
+        for c in range(n):
+            if c == b or nested[b, c]:
+                continue
+            x0, y0, x1, y1 = xy[c]
+            outside &= ~((u >= x0) & (u < x1) & (v >= y0) & (v < y1))
+        core = np.unique(px[outside])  # sorted pixels: the same core whatever the entry order
+        if not len(core):
+            continue
+        if len(core) > cfg.core_max_points:
+            core = core[np.linspace(0, len(core) - 1, cfg.core_max_points).astype(np.int64)]
+        m = (c_box == b) & ~dominated
+        dist[m], _ = cKDTree(pts[core].astype(np.float64)).query(pts[sel.pixel[c_entry[m]]].astype(np.float64), k=1)
+    dist[dominated] = np.inf
+    order = np.lexsort((c_box, area[c_box], dist, dominated, c_row))
+    win = np.zeros(len(c_row), dtype=bool)
+    r_sorted = c_row[order]
+    win[order[np.r_[True, r_sorted[1:] != r_sorted[:-1]]]] = True
+    # Drop every object entry of a (surfel, box) pair that lost.
+    lose_key = c_row[~win] * n + c_box[~win]
+    drop = np.zeros(len(sel.rows), dtype=bool)
+    drop[oi] = np.isin(key, lose_key)
+    return drop
+
+
 def resolve_observations(sel: FrameSelection, boxes: Sequence[LabelBox], cfg: LabellingConfig,
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One observation per surfel from a frame's box entries: (rows (M,) int64 sorted unique,
     labels (M,) int64, strengths (M,) float32, target ids (M,) int64, 0 for background).
 
-    Object evidence outranks background; among objects the smaller box wins (a cup on a table
-    belongs to the cup's box, not to the table's that contains it); remaining ties go to the
-    earlier box. One sort of (row, rank) keys over the entries: O(E log E), independent of the
-    map size.
+    Object evidence outranks background. A surfel selected as object by several boxes goes, under
+    ``cfg.overlap_rule="nearest_core"`` (when ``sel`` carries pixels and the vertex map), to the
+    box that ``contested_object_losers`` picks; otherwise (and for the remaining ties) the
+    smaller box wins (a cup on a table belongs to the cup's box, not to the table's that contains
+    it), then the earlier box. One sort of (row, rank) keys over the entries: O(E log E),
+    independent of the map size.
     """
     n = len(boxes)
+    if cfg.overlap_rule == "nearest_core":
+        drop = contested_object_losers(sel, boxes, cfg)
+        if drop is not None:
+            keep = ~drop
+            sel = FrameSelection(sel.rows[keep], sel.box[keep], sel.is_object[keep], sel.planes)
+    elif cfg.overlap_rule != "smaller_box":
+        raise ValueError(f"LabellingConfig.overlap_rule: expected 'smaller_box' or 'nearest_core', got {cfg.overlap_rule!r}")
     area = np.array([max(1.0, (b.x1 - b.x0) * (b.y1 - b.y0)) for b in boxes])
     # Rank of each (box, kind) group: object groups by decreasing 1 + 1 / area (stable: the
     # earlier box first on equal areas), then the background groups in box order.
