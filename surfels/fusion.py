@@ -8,7 +8,7 @@ Per frame, at the tracked pose T_wc:
    4x super-sampled index map) and keeps the candidate nearest to its viewing ray among those whose
    depth differs by less than ``assoc_depth_abs + assoc_depth_rel * z`` and whose normal is within
    ``assoc_normal_angle_deg`` of the measured one. First only the pixel's own surfel is tested
-   (or, where no centre projects, the window's frontmost surfel, found by one max-pool); the
+   (or, where no centre projects, the window's frontmost surfel, found by one window minimum); the
    whole window is searched only for the pixels that fail.
 2. Update: each associated surfel takes the confidence-weighted average of itself and all its
    measurements, ``x <- (c x + sum a_i x_i) / (c + sum a_i)``, for position, normal (renormalised),
@@ -32,6 +32,7 @@ import torch
 
 from surfels.camera import Intrinsics
 from surfels.config import FusionConfig, MapConfig
+from surfels.kernels import rigid_planes, window_argmin
 from surfels.map import SurfelMap
 from surfels.preprocess import Measurement
 from surfels.render import render_index
@@ -65,12 +66,12 @@ class SurfelFusion:
         Returns (ok, squared distance of the surfel centre to the measurement ray)."""
         has = cand >= 0
         safe = cand.clamp(min=0).reshape(-1)
-        # Candidates in the camera frame: p_c = R_wc^T (p_w - t_wc).
-        p_c = ((surfel_map.position.index_select(0, safe) - t_wc) @ R_wc).view(*cand.shape, 3)
-        n_c = (surfel_map.normal.index_select(0, safe) @ R_wc).view(*cand.shape, 3)
-        px, py, pz = p_c.unbind(-1)
+        # Candidates in the camera frame, p_c = R_wc^T p_w - R_wc^T t_wc, as x, y, z planes.
+        R_cw = R_wc.T
+        px, py, pz = rigid_planes(R_cw, -(R_cw @ t_wc), surfel_map.position.index_select(0, safe)).view(3, *cand.shape)
+        nx, ny, nz = torch.mm(R_cw, surfel_map.normal.index_select(0, safe).T).view(3, *cand.shape)
         close = (pz - v_q[..., 2]).abs() < tol
-        aligned = (n_c[..., 0] * n_q[..., 0] + n_c[..., 1] * n_q[..., 1] + n_c[..., 2] * n_q[..., 2]) > self._cos_normal
+        aligned = (nx * n_q[..., 0] + ny * n_q[..., 1] + nz * n_q[..., 2]) > self._cos_normal
         along = px * ray[..., 0] + py * ray[..., 1] + pz * ray[..., 2]
         perp2 = px * px + py * py + pz * pz - along * along
         return has & close & aligned, perp2
@@ -78,7 +79,7 @@ class SurfelFusion:
     def _fill_slots(self, surfel_map: SurfelMap, index: torch.Tensor, R_wc: torch.Tensor, t_wc: torch.Tensor) -> torch.Tensor:
         """(H*W,) int64: for every pixel of the flat index map, the index-map pixel ("slot") of its
         candidate surfel: its own where a surfel projects there, else the nearest-depth surfel of
-        its (2 w + 1)^2 window (-1 where the window is empty). One max-pool, no per-pixel loop."""
+        its (2 w + 1)^2 window (-1 where the window is empty). One window minimum, no per-pixel loop."""
         h, w = self.intrinsics.height, self.intrinsics.width
         k = self.cfg.assoc_window
         has = index >= 0
@@ -86,11 +87,12 @@ class SurfelFusion:
             return torch.where(has, torch.arange(h * w, device=index.device), torch.full_like(index, -1))
         hit = torch.nonzero(has).squeeze(1)
         z = torch.full((h * w,), float("inf"), device=index.device)
-        z.index_copy_(0, hit, (surfel_map.position.index_select(0, index.index_select(0, hit)) - t_wc) @ R_wc[:, 2])
-        neg, arg = torch.nn.functional.max_pool2d(-z.view(1, 1, h, w), 2 * k + 1, stride=1, padding=k, return_indices=True)
-        arg = arg.view(-1)
+        # Camera-frame depth of each pixel's surfel: z = r3 . (p_w - t_wc), r3 the camera z axis.
+        r3 = R_wc[:, 2]
+        z.index_copy_(0, hit, torch.mv(surfel_map.position.index_select(0, index.index_select(0, hit)), r3) - torch.dot(t_wc, r3))
+        arg, found = window_argmin(z, h, w, k)
         slots = torch.where(has, torch.arange(h * w, device=index.device), arg)
-        return torch.where(torch.isfinite(neg.view(-1)) | has, slots, torch.full_like(slots, -1))
+        return torch.where(found | has, slots, torch.full_like(slots, -1))
 
     def fuse(
         self,
@@ -133,7 +135,9 @@ class SurfelFusion:
             own = torch.where(own_slot >= 0, own, torch.full_like(own, -1))
             ok0 = self._compatible(surfel_map, own, v_q, n_q, ray, tol, R_wc, t_wc)[0]
             matched_slot = torch.where(ok0, own_slot, matched_slot)
-            rest = torch.nonzero(~ok0).squeeze(1)
+            # A pixel whose window holds no surfel at all (own_slot -1: new surface) has nothing
+            # to search.
+            rest = torch.nonzero(~ok0 & (own_slot >= 0)).squeeze(1)
             if rest.numel() > 0 and self._ou.numel() > 1:
                 qr = q.index_select(0, rest)
                 centre = (self._ou == 0) & (self._ov == 0)

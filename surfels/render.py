@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from surfels.camera import Intrinsics
+from surfels.kernels import rigid_planes, window_argmin
 from surfels.map import SurfelMap
 from surfels.records import MapRender
 
@@ -98,11 +99,11 @@ def _point_zbuffer(
     h, w = intrinsics.height, intrinsics.width
     R_cw, t_cw = _pose_tensors(T_wc, dev)
     pos = _gather(surfel_map.position, rows)
-    p_c = torch.addmm(t_cw, pos, R_cw.T)
-    z = p_c[:, 2]
+    p_c = rigid_planes(R_cw, t_cw, pos)  # 3 x N camera-frame x, y, z planes
+    z = p_c[2]
     inv_z = 1.0 / z.clamp(min=1e-9)
-    ui = torch.round(p_c[:, 0] * inv_z * float(intrinsics.fx) + float(intrinsics.cx))
-    vi = torch.round(p_c[:, 1] * inv_z * float(intrinsics.fy) + float(intrinsics.cy))
+    ui = torch.round(p_c[0] * inv_z * float(intrinsics.fx) + float(intrinsics.cx))
+    vi = torch.round(p_c[1] * inv_z * float(intrinsics.fy) + float(intrinsics.cy))
     vis = (z > near) & (ui >= 0) & (ui <= w - 1) & (vi >= 0) & (vi <= h - 1)
     local = torch.nonzero(vis).squeeze(1)
     if local.numel() == 0:
@@ -118,7 +119,7 @@ def _point_zbuffer(
     hit = torch.nonzero(zbuf != _EMPTY).squeeze(1)
     win = zbuf.index_select(0, hit) & _LOW32
     win_rows = win if rows is None else rows.index_select(0, win)
-    return hit, win_rows, p_c.index_select(0, win), R_cw, t_cw
+    return hit, win_rows, p_c.index_select(1, win).T.contiguous(), R_cw, t_cw
 
 
 def render_index(
@@ -197,7 +198,7 @@ def render_map(
     ray_x = (torch.arange(w, device=dev, dtype=torch.float32) - cx) / fx
     ray_y = (torch.arange(h, device=dev, dtype=torch.float32) - cy) / fy
 
-    normal_c = surfel_map.normal.index_select(0, win_rows) @ R_cw.T
+    normal_c = torch.mm(R_cw, surfel_map.normal.index_select(0, win_rows).T).T.contiguous()
     radius = surfel_map.radius.index_select(0, win_rows)
     rx = ray_x.index_select(0, hit % w)
     ry = ray_y.index_select(0, hit // w)
@@ -220,13 +221,12 @@ def render_map(
     depth_img.index_copy_(0, hit, z)
 
     if splat_max > 0:
-        k = 2 * splat_max + 1
         eff = torch.full((h * w,), float("inf"), device=dev)
         eff.index_copy_(0, hit, z + penalty)
         far = eff.view(1, 1, h, w)
         # The frontmost point winner within the kernel, and where it is (a flat pixel index).
-        neg_near, arg = torch.nn.functional.max_pool2d(-far, k, stride=1, padding=splat_max, return_indices=True)
-        nearest = -neg_near.view(-1)
+        arg, found = window_argmin(eff, h, w, splat_max)
+        nearest = torch.where(found, eff.index_select(0, arg), eff)
         suspect = torch.nonzero(far.view(-1) > nearest * (1.0 + occlusion_margin)).squeeze(1)
         if suspect.numel() > 0:
             # Stage 1: a suspect pixel takes its frontmost neighbour's disc when its ray hits that
@@ -275,12 +275,13 @@ def render_map(
     safe = idx_img.clamp(min=0)
     vmask = valid.to(torch.float32)[:, None]
     z = depth_img
-    pts_c = torch.stack([ray_x.expand(h, w).reshape(-1) * z, ray_y[:, None].expand(h, w).reshape(-1) * z, z], dim=1)
+    pts_c = torch.stack([(ray_x[None, :] * z.view(h, w)).view(-1), (ray_y[:, None] * z.view(h, w)).view(-1), z])  # 3 x HW
     # world = R_wc p_c + t_wc with R_wc = R_cw^T, t_wc = -R_wc t_cw
-    pts_w = (pts_c - t_cw) @ R_cw
+    R_wc = R_cw.T
+    pts_w = rigid_planes(R_wc, -(R_wc @ t_cw), pts_c.T)
     out.index.view(-1).copy_(idx_img)
     out.depth.view(-1).copy_(z)
-    out.vertex.view(-1, 3).copy_(pts_w * vmask)
+    out.vertex.view(-1, 3).copy_(pts_w.T * vmask)
     out.normal.view(-1, 3).copy_(surfel_map.normal.index_select(0, safe) * vmask)
     out.color.view(-1, 3).copy_(surfel_map.color.index_select(0, safe) * vmask)
     return out

@@ -29,6 +29,7 @@ from surfels.config import SLAMConfig
 from surfels.fusion import SurfelFusion, clean_map
 from surfels.map import SurfelMap
 from surfels.preprocess import MeasurementBuilder, downsample_frame, fusion_levels
+from surfels.pyramid import level_intrinsics
 from surfels.records import MapRender
 from surfels.render import render_map
 
@@ -78,6 +79,13 @@ class SurfelSLAM:
             from surfels.tracking import FrameToModelTracker
 
             self._tracker = FrameToModelTracker(intrinsics, config.tracking)
+        # The tracker takes the frame fusion already downsampled when it tracks no finer than that
+        # (saves its own 640x480 -> 320x240 step); otherwise it gets the full-resolution frame.
+        self._track_level = 0
+        if self._tracker is not None and 0 < self._fuse_levels <= self._tracker.config.finest_level:
+            K_l = level_intrinsics(intrinsics, self._fuse_levels + 1)[-1]
+            if (K_l.width, K_l.height) == (self.fuse_intrinsics.width, self.fuse_intrinsics.height):
+                self._track_level = self._fuse_levels
         self._timestamps: list[float] = []
         self._poses: list[np.ndarray] = []
         self._ok: list[bool] = []
@@ -156,7 +164,10 @@ class SurfelSLAM:
             render = self.render_active(self._good_poses[-1], self._tracking_render_intrinsics())
             stats["ms_render"] = (time.perf_counter() - t) * 1e3
             t = time.perf_counter()
-            res = self._tracker.track(frame.depth, frame.color, render, self._initial_guess())
+            if self._track_level:
+                res = self._tracker.track(depth_f, color_f, render, self._initial_guess(), level=self._track_level)
+            else:
+                res = self._tracker.track(frame.depth, frame.color, render, self._initial_guess())
             stats["ms_track"] = (time.perf_counter() - t) * 1e3
             for k, v in res.stats.items():
                 if isinstance(v, (int, float, bool, str)):

@@ -60,11 +60,16 @@ class TrackingConfig:
     """Every tunable parameter of the frame-to-model tracker."""
 
     # Number of pyramid levels (level 0 = full resolution, each next level halves width and height).
-    pyramid_levels: int = 3
+    # ElasticFusion uses 3 (640, 320, 160 pixels wide). Here 2: with tracking capped at 320 pixels
+    # (max_track_width) a third level is 80x60, where a Gauss-Newton step costs about as much fixed
+    # overhead as a 160x120 one and adds nothing measurable: on TUM fr1/xyz (250 frames, also
+    # with every 3rd / 5th frame only, i.e. 3x / 5x faster motion) and on the synthetic loop the
+    # ATE is the same to 0.05 mm, and tracking is about 15 % faster.
+    pyramid_levels: int = 2
     # Gauss-Newton iterations per level, indexed by level (level 0 = finest first; ElasticFusion: 10, 5, 4).
-    iterations: tuple[int, ...] = (10, 5, 4)
+    iterations: tuple[int, ...] = (10, 5)
     # Finest level that is used: 0 = full resolution; 1 stops at half resolution (about 4x faster; the
-    # CPU preset is pyramid_levels=4, iterations=(10, 10, 5, 4), finest_level=1, which
+    # CPU preset is pyramid_levels=3, iterations=(10, 10, 5), finest_level=1, which
     # max_track_width below applies by itself to frames wider than 320 pixels). Entries of
     # `iterations` for levels finer than this are ignored.
     finest_level: int = 0
@@ -114,9 +119,10 @@ class TrackingConfig:
     # Resolution cap of the finest tracked level (pixels of image width); 0 = off. When the
     # finest level is wider than this, the whole schedule moves down by as many levels as needed
     # (one more pyramid level, finest_level + 1 and the first entry of `iterations` repeated per
-    # step), so 640x480 frames are tracked at 320x240 with pyramid_levels=4,
-    # iterations=(10, 10, 5, 4), finest_level=1: about 3x faster on a CPU, and the same ATE on
-    # TUM fr1/xyz (16.6 vs 16.7 mm over 250 frames). Frames of at most this width are unaffected.
+    # step), so 640x480 frames are tracked at 320x240 with pyramid_levels=3,
+    # iterations=(10, 10, 5), finest_level=1: about 3x faster on a CPU than at 640x480, and the
+    # same ATE on TUM fr1/xyz (16.6 vs 16.7 mm over 250 frames, measured with EF's 3-level
+    # schedule). Frames of at most this width are unaffected.
     max_track_width: int = 320
 
     def __post_init__(self) -> None:
@@ -262,12 +268,13 @@ class _ModelLevel:
 
 _FAR = 1.0e6  # metres: "no surfel here"
 # The robust residual scale is the median of at most this many residuals (a fixed stride through
-# the level's points): the median of 20k samples is within about 1 % of the full one.
-_SIGMA_SAMPLES = 20000
+# the level's points): the median of 5k samples is within about 2 % of the full one (its standard
+# error is 1.25 sigma / sqrt(n)), which moves the Huber weights by as little.
+_SIGMA_SAMPLES = 5000
 
 
 def _robust_sigma(r: torch.Tensor, mask: torch.Tensor, floor: float) -> float:
-    """1.4826 * median(|r|) over masked residuals (on a strided subset of ~20k), at least ``floor``."""
+    """1.4826 * median(|r|) over masked residuals (on a strided subset of ~5k (_SIGMA_SAMPLES)), at least ``floor``."""
     step = max(1, r.numel() // _SIGMA_SAMPLES)
     vals = r[::step][mask[::step]].abs()
     if vals.numel() == 0:
@@ -310,12 +317,13 @@ class FrameToModelTracker:
 
     # ---------------------------------------------------------------- pyramids
 
-    def _live_pyramid(self, depth: torch.Tensor, intensity: torch.Tensor | None) -> list[_LiveLevel]:
+    def _live_pyramid(self, depth: torch.Tensor, intensity: torch.Tensor | None, start: int = 0) -> list[_LiveLevel]:
+        """Live levels from depth / intensity given at pyramid level ``start`` (<= finest_level)."""
         cfg = self.config
         levels = []
         d, img = depth, intensity
         for lvl in range(cfg.pyramid_levels):
-            if lvl > 0:
+            if lvl > start:
                 d = downsample_depth(d)
                 if img is not None:
                     img, _ = downsample_intensity(img)
@@ -483,19 +491,26 @@ class FrameToModelTracker:
 
     # ---------------------------------------------------------------- public API
 
-    def track(self, depth: np.ndarray, color: np.ndarray, model: MapRender, T_init: np.ndarray) -> TrackingResult:
+    def track(self, depth: np.ndarray, color: np.ndarray, model: MapRender, T_init: np.ndarray, level: int = 0) -> TrackingResult:
         """Estimate the live frame's T_wc by aligning it to ``model``, starting from ``T_init``.
 
         depth: HxW float32 metres (0 = none); color: HxWx3 uint8 RGB, both of the live frame and of
         the size given by the tracker's intrinsics. model: the map rendered from ``model.T_wc``.
         T_init: 4x4 initial guess of the live T_wc (see :func:`predict_initial_pose`).
+        level: the live frame may instead be given already halved ``level`` times (2x2 block
+            means, e.g. the frame fusion downsampled; :func:`surfels.preprocess.downsample_frame`),
+            which skips the tracker's own downsampling; ``level`` must not exceed the finest
+            tracked level (``config.finest_level``), since nothing finer can be recovered.
         """
         t0 = time.perf_counter()
         cfg = self.config
         T_init = np.asarray(T_init, dtype=np.float64)
         if T_init.shape != (4, 4):
             raise ValueError(f"track: T_init must be 4x4, got {T_init.shape}")
-        exp_shape = (self.intrinsics.height, self.intrinsics.width)
+        if not 0 <= level <= cfg.finest_level:
+            raise ValueError(f"track: level must be in [0, finest_level={cfg.finest_level}], got {level}")
+        K_in = self._live_intrinsics[level]
+        exp_shape = (K_in.height, K_in.width)
         if tuple(depth.shape) != exp_shape:
             raise ValueError(f"track: depth must be {exp_shape[0]}x{exp_shape[1]} (the intrinsics), got {tuple(depth.shape)}")
         if tuple(color.shape) != exp_shape + (3,):
@@ -510,14 +525,14 @@ class FrameToModelTracker:
         # A copy (nan_to_num) with non-finite and out-of-range depths set to 0 (NaN fails both tests).
         d = torch.nan_to_num(to_tensor(depth, device).to(torch.float32), nan=0.0, posinf=0.0, neginf=0.0)
         d.mul_((d >= cfg.depth_min_m) & (d <= cfg.depth_max_m))
-        n_depth = int((d > 0).sum())
+        n_depth = int((d > 0).sum()) * 4**level  # counted at full resolution, as min_depth_pixels is
         if n_depth < cfg.min_depth_pixels:
             return fail("no depth", {"depth_pixels": n_depth})
         if int((model.index >= 0).sum()) < cfg.min_inliers:
             return fail("no model", {"depth_pixels": n_depth})
 
         intensity = intensity_from_rgb(to_tensor(color, device)) if cfg.use_rgb else None
-        live = self._live_pyramid(d, intensity)
+        live = self._live_pyramid(d, intensity, level)
         mdl = self._model_pyramid(model, device)
 
         T_rw = _rigid_inverse(np.asarray(model.T_wc, dtype=np.float64))

@@ -220,13 +220,15 @@ def test_tracker_accepts_a_model_rendered_at_its_finest_level():
 
 
 def test_schedule_moves_down_to_the_width_cap():
-    # 640x480 frames: the default (3 levels, 10/5/4, finest 0) becomes the CPU preset at 320x240.
+    # 640x480 frames: the default (2 levels, 10/5, finest 0) becomes the CPU preset at 320x240.
     cfg = TrackingConfig()
     eff = cfg.for_width(640)
-    assert (eff.pyramid_levels, eff.iterations, eff.finest_level) == (4, (10, 10, 5, 4), 1)
+    assert (eff.pyramid_levels, eff.iterations, eff.finest_level) == (3, (10, 10, 5), 1)
     assert FrameToModelTracker(Intrinsics(640, 480, 525.0, 525.0, 319.5, 239.5), cfg).render_intrinsics().width == 320
     two = cfg.for_width(1280)
-    assert (two.pyramid_levels, two.iterations, two.finest_level) == (5, (10, 10, 10, 5, 4), 2)
+    assert (two.pyramid_levels, two.iterations, two.finest_level) == (4, (10, 10, 10, 5), 2)
+    ef = TrackingConfig(pyramid_levels=3, iterations=(10, 5, 4)).for_width(640)  # ElasticFusion's schedule
+    assert (ef.pyramid_levels, ef.iterations, ef.finest_level) == (4, (10, 10, 5, 4), 1)
     # At or below the cap, or with the cap off, the schedule is the one given.
     assert cfg.for_width(320) is cfg and TrackingConfig(max_track_width=0).for_width(640).finest_level == 0
     preset = TrackingConfig(pyramid_levels=4, iterations=(10, 10, 5, 4), finest_level=1)
