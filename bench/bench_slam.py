@@ -147,16 +147,20 @@ def run_surfels(frames, K, config=None):
     slam = SurfelSLAM(config or SLAMConfig(), K)
     stage: dict[str, float] = {}
     fails = 0
+    curve = []  # (frames stepped, surfels): does revisiting the same view grow the map?
     t0 = time.perf_counter()
-    for f in frames:
+    for i, f in enumerate(frames):
         r = slam.step(f)
         fails += not r.tracking_ok
+        if (i + 1) % 25 == 0 or i + 1 == len(frames):
+            curve.append((i + 1, len(slam.map)))
         for k, v in r.stats.items():
             if k.startswith("ms_"):
                 stage[k] = stage.get(k, 0.0) + v
     elapsed = time.perf_counter() - t0
     ts, poses = slam.trajectory()
-    extra = {"failures": fails, "surfels": len(slam.map), "ms_per_stage": {k: v / len(frames) for k, v in stage.items()}}
+    extra = {"failures": fails, "surfels": len(slam.map), "surfels_curve": curve,
+             "ms_per_stage": {k: v / len(frames) for k, v in stage.items()}}
     return ts, poses, elapsed, extra
 
 
@@ -349,6 +353,13 @@ def main() -> None:
                 f"| {ratio_base:.2f}x | {r['peak_rss_mb']:.0f} | {r.get('surfels', '-')} "
                 f"| {r['diag_ate_at_best_offset_m']:.5f} at {r['diag_best_offset_s'] * 1e3:+.0f} ms |"
             )
+    for r in rows:
+        if r.get("surfels_curve"):
+            curve = ", ".join(f"{n}: {c}" for n, c in r["surfels_curve"])
+            print(f"map size over frames, {r['dataset']} {r['method']}: {curve}")
+        if r.get("ms_per_stage"):
+            st = ", ".join(f"{k[3:]} {v:.1f}" for k, v in r["ms_per_stage"].items())
+            print(f"ms per frame, {r['dataset']} {r['method']}: {st}")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
 

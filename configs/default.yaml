@@ -118,13 +118,17 @@ slam:
   # Every tunable parameter of the frame-to-model tracker.
   tracking:
     # Number of pyramid levels (level 0 = full resolution, each next level halves width and
-    # height).
-    pyramid_levels: 3
+    # height). ElasticFusion uses 3 (640, 320, 160 pixels wide). Here 2: with tracking capped at
+    # 320 pixels (max_track_width) a third level is 80x60, where a Gauss-Newton step costs about
+    # as much fixed overhead as a 160x120 one and adds nothing measurable: on TUM fr1/xyz (250
+    # frames, also with every 3rd / 5th frame only, i.e. 3x / 5x faster motion) and on the
+    # synthetic loop the ATE is the same to 0.05 mm, and tracking is about 15 % faster.
+    pyramid_levels: 2
     # Gauss-Newton iterations per level, indexed by level (level 0 = finest first; ElasticFusion:
     # 10, 5, 4).
-    iterations: [10, 5, 4]
+    iterations: [10, 5]
     # Finest level that is used: 0 = full resolution; 1 stops at half resolution (about 4x faster;
-    # the CPU preset is pyramid_levels=4, iterations=(10, 10, 5, 4), finest_level=1, which
+    # the CPU preset is pyramid_levels=3, iterations=(10, 10, 5), finest_level=1, which
     # max_track_width below applies by itself to frames wider than 320 pixels). Entries of
     # `iterations` for levels finer than this are ignored.
     finest_level: 0
@@ -182,9 +186,10 @@ slam:
     # Resolution cap of the finest tracked level (pixels of image width); 0 = off. When the finest
     # level is wider than this, the whole schedule moves down by as many levels as needed (one
     # more pyramid level, finest_level + 1 and the first entry of `iterations` repeated per step),
-    # so 640x480 frames are tracked at 320x240 with pyramid_levels=4, iterations=(10, 10, 5, 4),
-    # finest_level=1: about 3x faster on a CPU, and the same ATE on TUM fr1/xyz (16.6 vs 16.7 mm
-    # over 250 frames). Frames of at most this width are unaffected.
+    # so 640x480 frames are tracked at 320x240 with pyramid_levels=3, iterations=(10, 10, 5),
+    # finest_level=1: about 3x faster on a CPU than at 640x480, and the same ATE on TUM fr1/xyz
+    # (16.6 vs 16.7 mm over 250 frames, measured with EF's 3-level schedule). Frames of at most
+    # this width are unaffected.
     max_track_width: 320
   # Where poses come from: "tracking" (frame-to-model ICP + RGB) or "ground_truth" (fuse with
   # frame.gt_pose, e.g. mapping with motion-capture poses; frames without gt_pose fail).
@@ -386,6 +391,29 @@ labelling:
     refine: true
     # Fewer points than this in the box: no plane search. Count.
     min_points: 12
+    # After the dominant plane, remove up to this many further planes (0 = the paper's single
+    # plane). An object often touches two support surfaces at once: a chair pushed against a table
+    # shows the floor AND the table top around its box, a laptop the wall behind it and the table
+    # top under it; left in, the second surface glues the object to its neighbour in the
+    # clustering (the chair's backrest to the table top), and the laptop's table top, once
+    # removed, makes its box "stand on" the table's (LabellingConfig.support_fraction) so that the
+    # laptop's base is not given to the table. An extra plane removes only its inliers connected
+    # in the image to its inliers in the ring outside the box (not the band where it merely cuts
+    # the object). Synthetic multi scene: mean IoU 0.859 -> 0.903. Count.
+    extra_planes: 1
+    # Hypotheses per extra plane, each three nearby points (within the band width) of the ring
+    # outside the box that no earlier plane explains. Count.
+    extra_iterations: 24
+    # An extra-plane sample is used only when its three pixels span a triangle of at least this
+    # fraction of (band width)^2 (twice the area, in pixels^2): three pixels on one image line
+    # span a plane through the camera centre that holds that whole pixel line at any depth (seen
+    # edge-on, it wins the ring count without being any surface). Unitless.
+    extra_min_pixel_area_fraction: 0.1
+    # An extra plane is removed only when its inliers (among the points no earlier plane took) are
+    # at least this fraction of the points in the ring just outside the box: a support surface
+    # continues outside the box, a face of the object itself (a laptop's base in its tight box)
+    # does not. Unitless, [0, 1].
+    extra_plane_min_ring_fraction: 0.05
 
   # Algorithm 4: Euclidean clustering with a Kd-tree, keep the largest cluster.
   cluster:
@@ -410,14 +438,18 @@ labelling:
     # points inside the box: an object whose visible parts do not touch in 3D (a chair whose seat
     # and backrest are separated in the image by the table edge in front of them) is kept whole;
     # parts of neighbours swept in are given back by LabellingConfig.overlap_rule. 0 disables (one
-    # cluster, as in the paper). Unitless, [0, 1].
-    union_min_ratio: 0.3
+    # cluster, as in the paper). 0.08 (was 0.3): a chair's back leg, whose top is hidden under the
+    # seat, is a part of its own holding only ~5% of the chair's samples (synthetic multi scene:
+    # chair IoU +0.015, table unchanged). Unitless, [0, 1].
+    union_min_ratio: 0.08
     # "box_fit" also keeps, besides the best cluster, every other cluster of the box with at least
     # this fraction of the best one's in-box points and at least ``union_min_contained`` of its
     # points inside the box: an object whose visible parts do not touch in 3D (a chair whose seat
     # and backrest are separated in the image by the table edge in front of them) is kept whole;
     # parts of neighbours swept in are given back by LabellingConfig.overlap_rule. 0 disables (one
-    # cluster, as in the paper). Unitless, [0, 1].
+    # cluster, as in the paper). 0.08 (was 0.3): a chair's back leg, whose top is hidden under the
+    # seat, is a part of its own holding only ~5% of the chair's samples (synthetic multi scene:
+    # chair IoU +0.015, table unchanged). Unitless, [0, 1].
     union_min_contained: 0.8
     # "box_fit" weighs each cluster by w**2, w = exclusive_floor + (1 - exclusive_floor) x the
     # fraction of its in-box points whose pixel lies in no other box (boxes that contain this one

@@ -119,6 +119,9 @@ class SurfelFusion:
         v_q = meas.vertex.view(-1, 3).index_select(0, q)
         n_q = meas.normal.view(-1, 3).index_select(0, q)
         z_q = v_q[:, 2]
+        # The measurements in the world frame, as 3 x Q planes (both updates and new surfels use them).
+        P_w = rigid_planes(R_wc, t_wc, v_q)
+        N_w = torch.mm(R_wc, n_q.T)
 
         matched_slot = torch.full_like(q, -1)
         n_fused = 0
@@ -164,10 +167,14 @@ class SurfelFusion:
                 r_new = meas.radius.view(-1).index_select(0, q.index_select(0, mi))
                 r_old = surfel_map.radius.index_select(0, rows_of_s)
                 a_ok = torch.where(r_new <= (1.0 + cfg.radius_delta) * r_old, a, torch.zeros_like(a))
-                p_w = v_q.index_select(0, mi) @ R_wc.T + t_wc
-                n_w = n_q.index_select(0, mi) @ R_wc.T
                 rgb = meas.color.view(-1, 3).index_select(0, q.index_select(0, mi))
-                vals = torch.cat([a[:, None], a_ok[:, None], a_ok[:, None] * p_w, a_ok[:, None] * n_w, a_ok[:, None] * rgb, (a_ok * r_new)[:, None]], dim=1)
+                vals = torch.empty((mi.numel(), 12), dtype=torch.float32, device=dev)
+                vals[:, 0] = a
+                vals[:, 1] = a_ok
+                torch.mul(P_w.index_select(1, mi), a_ok, out=vals[:, 2:5].T)
+                torch.mul(N_w.index_select(1, mi), a_ok, out=vals[:, 5:8].T)
+                torch.mul(rgb, a_ok[:, None], out=vals[:, 8:11])
+                torch.mul(r_new, a_ok, out=vals[:, 11])
                 # The accumulator is all zeros between calls: only the touched slots are reset.
                 acc = self._acc
                 acc.index_add_(0, s, vals)
@@ -202,8 +209,8 @@ class SurfelFusion:
         if ni.numel() > 0:
             qi = q.index_select(0, ni)
             surfel_map.append(
-                position=v_q.index_select(0, ni) @ R_wc.T + t_wc,
-                normal=n_q.index_select(0, ni) @ R_wc.T,
+                position=P_w.index_select(1, ni).T,
+                normal=N_w.index_select(1, ni).T,
                 color=meas.color.view(-1, 3).index_select(0, qi),
                 radius=meas.radius.view(-1).index_select(0, qi),
                 confidence=meas.confidence.view(-1).index_select(0, qi),

@@ -110,3 +110,72 @@ def test_batched_fit_equals_one_call_per_box():
             np.testing.assert_array_equal(a.inliers, b.inliers)
             np.testing.assert_array_equal(a.normal, b.normal)
             assert a.d == b.d
+
+
+def test_extra_plane_removes_the_second_support_surface_not_the_object_face():
+    # A flat object (a laptop base: 30 x 20 x 4 cm) on a table top (z = 0.7) against the wall behind
+    # (y = 0.3), its tight box seen from the front and above: the ring around the box shows the
+    # wall above it and the table top below and beside it. The paper's single plane removes one
+    # of them; the other, left in, would join the object to its neighbour in the clustering. The
+    # object's own top face (z = 0.74, a large plane inside the box that does not continue outside
+    # it) must never be removed.
+    table = AnalyticBox((-0.6, -0.4, 0.0), (0.6, 0.3, 0.7), 60, 1)
+    obj = AnalyticBox((-0.15, 0.1, 0.7), (0.15, 0.3, 0.74), 63, 2)
+    view = raycast_view(K, look_at((0.0, -0.9, 1.25), (0.0, 0.2, 0.72)), [table, obj], wall_y=0.3)
+    box = next(b for b in view.boxes if b[5] == 2)
+    pts, uv, _, ring_box = _box_points(view, box, 12)
+    on_table = (np.abs(pts[:, 2] - 0.7) < 1e-4) & (pts[:, 1] < 0.3 - 1e-4)
+    on_wall = np.abs(pts[:, 1] - 0.3) < 1e-4
+    # (the face's back sliver within the threshold of the wall aside)
+    top_face = (np.abs(pts[:, 2] - 0.74) < 1e-4) & (pts[:, 1] < 0.3 - 0.02)
+    assert on_table.sum() > 20 and on_wall.sum() > 20 and top_face.sum() > 20
+    both = 0
+    for seed in range(6):
+        one = fit_plane_border_seeded(pts, uv, box[:4], RansacConfig(extra_planes=0), np.random.default_rng(seed))
+        assert one is not None and not one.extra
+        # one plane cannot take both support surfaces
+        assert min(one.inliers[on_table].mean(), one.inliers[on_wall].mean()) < 0.5
+        fit = fit_plane_border_seeded(pts, uv, box[:4], RansacConfig(), np.random.default_rng(seed))
+        assert fit is not None and len(fit.extra) == 1
+        # the extra plane never takes the object's top face (it does not continue outside the box)
+        for n, d in fit.extra:
+            assert np.all(np.abs(pts[top_face] @ n + d) > RansacConfig().distance_threshold_m)
+        # the extra plane only adds inliers to the first one's
+        assert np.all(fit.inliers[one.inliers])
+        normals = [np.abs(fit.normal)] + [np.abs(n) for n, _ in fit.extra]
+        if (any(n[2] > 0.99 for n in normals) and any(n[1] > 0.99 for n in normals)  # table top + wall
+                and fit.inliers[on_table].mean() > 0.95 and fit.inliers[on_wall].mean() > 0.95):
+            both += 1
+    # Measured: 5 of 6 seeds remove both (seed 4's first plane is a poor one through the
+    # table-wall corner; the extra plane then takes the table top and 30 % of the wall is left).
+    assert both >= 4
+
+
+def test_extra_plane_removes_only_its_part_connected_to_the_ring(monkeypatch):
+    # A taller box behind a shorter one: the top of the front box (z = 0.18) shows in the ring
+    # under the back box's detection box and is found as an extra plane. That plane also cuts
+    # the back box's front face in a band around z = 0.18; removing that band would split the
+    # object in two. Only the inliers joined to the ring's inliers (the front box's top) go.
+    import objectfusion.labelling.plane_ransac as pr
+    from surfels.camera import Intrinsics as _I
+
+    k = _I(640, 480, 525.0, 525.0, 319.5, 239.5)
+    objs = [AnalyticBox((0.0, -0.2, 0.0), (0.15, -0.05, 0.18), 41, 1), AnalyticBox((0.0, 0.25, 0.0), (0.15, 0.4, 0.22), 41, 2)]
+    view = raycast_view(k, look_at((-0.05, -1.6, 1.1), (0.0, 0.05, 0.05)), objs, wall_y=1.2)
+    box = next(b for b in view.boxes if b[5] == 2)
+    v, u = np.mgrid[0:k.height, 0:k.width]
+    x0, y0, x1, y1 = box[:4]
+    sel = (view.index >= 0) & (u >= x0 - 12) & (u < x1 + 12) & (v >= y0 - 12) & (v < y1 + 12)
+    uv = np.stack([u[sel], v[sel]], 1).astype(float)
+    pts, inst = view.vertex[sel].astype(float), view.instance_mask[sel]
+    band = (inst == 2) & (np.abs(pts[:, 2] - 0.18) < 0.012)
+    assert band.sum() > 50 and (inst == 1).sum() > 50
+    for seed in range(3):
+        fit = fit_plane_border_seeded(pts, uv, box[:4], RansacConfig(), np.random.default_rng(seed))
+        assert len(fit.extra) == 1 and abs(fit.extra[0][0][2]) > 0.99 and abs(abs(fit.extra[0][1]) - 0.18) < 2e-3
+        assert fit.inliers[inst == 1].mean() > 0.95 and not fit.inliers[band].any()
+        # pixel level: the band stays where its grid sample is no inlier
+        assert not fit.on_plane(pts[band], RansacConfig().distance_threshold_m, fit.inliers[band]).any()
+    monkeypatch.setattr(pr, "_connected_to_ring", lambda inliers, *a: inliers)
+    fit = fit_plane_border_seeded(pts, uv, box[:4], RansacConfig(), np.random.default_rng(0))
+    assert fit.inliers[band].mean() > 0.9  # without the connectivity rule the band goes too

@@ -35,13 +35,18 @@ def test_multi_preset_perfect_boxes_ground_truth_poses():
             cm.add(frame.extras["class_mask"], cls)
     m = cm.metrics()
     object_ious = [v for k, v in m["iou"].items() if k != 0]
-    # Measured (2026-12-17, box-fit selection with cluster union, exclusivity and the nearest-core
-    # overlap rule): mean IoU 0.86, object classes 0.92 0.87 0.73 0.77 0.78 1.0 0.76 0.94. The
-    # paper's rule alone (largest cluster, smaller box wins) gave 0.75 with a chair at 0.47 and a
-    # plant occluded by it at 0.01. The target is 0.9; what is left: the laptop's base is
-    # removed as its box's dominant plane, and chair legs and backrests are thin.
-    assert m["mean_iou"] >= 0.85, m["iou"]
-    assert min(object_ious) >= 0.7, m["iou"]
+    # Measured (2026-12-17, box-fit selection with cluster union, exclusivity, the nearest-core
+    # overlap rule, and one extra support plane removed per box): mean IoU 0.903, object classes
+    # bottle 0.92, cup 0.87, chair 0.85, plant 0.77, table 0.85, tv 1.0, laptop 0.94, book 0.96
+    # (labeller seeds 1-3: mean 0.891-0.902). With the paper's single plane (RansacConfig
+    # extra_planes=0, union_min_ratio=0.3) it was 0.859: chair 0.73 (its backrest glued to the
+    # table top, which only a second plane removes), laptop 0.76 (its base given to the table: the
+    # laptop's table top, its second support plane, makes it "stand on" the table). The paper's
+    # rule alone (largest cluster, smaller box wins) gave 0.75. What is left: the plant behind the
+    # chair (0.77) and the chair/table contact (a table leg beside the chair).
+    assert m["mean_iou"] >= 0.89, m["iou"]
+    assert min(object_ious) >= 0.75, m["iou"]
+    assert m["iou"][63 + 1] >= 0.9, m["iou"]  # laptop (COCO 63): its base stays the laptop's
     assert m["pixel_accuracy"] >= 0.9
     geo = map_target_geometries(label_state(slam.map), surfel_positions(slam.map))
     assert len(geo) >= 7 and all(g.n_surfels > 0 and np.all(g.extent >= 0) for g in geo)

@@ -32,6 +32,29 @@ class RansacConfig:
     refine: bool = True
     # Fewer points than this in the box: no plane search. Count.
     min_points: int = 12
+    # After the dominant plane, remove up to this many further planes (0 = the paper's single
+    # plane). An object often touches two support surfaces at once: a chair pushed against a
+    # table shows the floor AND the table top around its box, a laptop the wall behind it and the
+    # table top under it; left in, the second surface glues the object to its neighbour in the
+    # clustering (the chair's backrest to the table top), and the laptop's table top, once
+    # removed, makes its box "stand on" the table's (LabellingConfig.support_fraction) so that
+    # the laptop's base is not given to the table. An extra plane removes only its inliers
+    # connected in the image to its inliers in the ring outside the box (not the band where it
+    # merely cuts the object). Synthetic multi scene: mean IoU 0.859 -> 0.903. Count.
+    extra_planes: int = 1
+    # Hypotheses per extra plane, each three nearby points (within the band width) of the ring
+    # outside the box that no earlier plane explains. Count.
+    extra_iterations: int = 24
+    # An extra-plane sample is used only when its three pixels span a triangle of at least this
+    # fraction of (band width)^2 (twice the area, in pixels^2): three pixels on one image line
+    # span a plane through the camera centre that holds that whole pixel line at any depth (seen
+    # edge-on, it wins the ring count without being any surface). Unitless.
+    extra_min_pixel_area_fraction: float = 0.1
+    # An extra plane is removed only when its inliers (among the points no earlier plane took)
+    # are at least this fraction of the points in the ring just outside the box: a support
+    # surface continues outside the box, a face of the object itself (a laptop's base in its
+    # tight box) does not. Unitless, [0, 1].
+    extra_plane_min_ring_fraction: float = 0.05
 
 
 @dataclass
@@ -56,8 +79,10 @@ class ClusterConfig:
     # points inside the box: an object whose visible parts do not touch in 3D (a chair whose seat
     # and backrest are separated in the image by the table edge in front of them) is kept whole;
     # parts of neighbours swept in are given back by LabellingConfig.overlap_rule. 0 disables
-    # (one cluster, as in the paper). Unitless, [0, 1].
-    union_min_ratio: float = 0.3
+    # (one cluster, as in the paper). 0.08 (was 0.3): a chair's back leg, whose top is hidden
+    # under the seat, is a part of its own holding only ~5% of the chair's samples (synthetic
+    # multi scene: chair IoU +0.015, table unchanged). Unitless, [0, 1].
+    union_min_ratio: float = 0.08
     union_min_contained: float = 0.8
     # "box_fit" weighs each cluster by w**2, w = exclusive_floor + (1 - exclusive_floor) x the
     # fraction of its in-box points whose pixel lies in no other box (boxes that contain this

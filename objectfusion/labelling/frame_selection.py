@@ -368,11 +368,13 @@ def select_frame_surfels(index: np.ndarray, vertex: np.ndarray, boxes_xyxy: Sequ
     close = g_valid[cell] & (_norm3(ver - g_ver[cell]) <= cfg.inherit_radius_factor * radius[xb])
     on_plane = np.zeros(len(idx), dtype=bool)
     x_start = np.concatenate([[0], np.cumsum(ph * pw)[:-1]])
+    g_inl = np.zeros(len(blk), dtype=bool)
+    g_inl[sample[inlier]] = True
     for j in range(nb):
         plane = planes[ids[j]]
         if plane is not None:
             sl = slice(x_start[j], x_start[j] + ph[j] * pw[j])
-            on_plane[sl] = plane.distance(ver[sl]) <= cfg.ransac.distance_threshold_m
+            on_plane[sl] = plane.on_plane(ver[sl], cfg.ransac.distance_threshold_m, g_inl[cell[sl]])
     samp_obj = g_obj[cell]
     is_obj = valid & close & samp_obj & ~on_plane
     is_bg = valid & ~is_obj & (on_plane | (close & ~samp_obj))

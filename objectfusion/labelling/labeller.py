@@ -233,8 +233,13 @@ def select_box_surfels(index: np.ndarray, vertex: np.ndarray, box_xyxy, cfg: Lab
     samp_obj = g_obj[cell_i[:, None], cell_j[None, :]]
     valid = idx >= 0
     close = samp_ok & (np.linalg.norm(ver - samp_ver, axis=-1) <= cfg.inherit_radius_factor * radius)
-    on_plane = np.zeros_like(valid) if plane is None else (plane.distance(ver.reshape(-1, 3)).reshape(h, w)
-                                                            <= cfg.ransac.distance_threshold_m)
+    if plane is None:
+        on_plane = np.zeros_like(valid)
+    else:
+        g_inl = np.zeros((gh, gw), dtype=bool)
+        g_inl[gi[plane.inliers], gj[plane.inliers]] = True
+        samp_inl = g_inl[cell_i[:, None], cell_j[None, :]]
+        on_plane = plane.on_plane(ver.reshape(-1, 3), cfg.ransac.distance_threshold_m, samp_inl.reshape(-1)).reshape(h, w)
     is_obj = valid & close & samp_obj & ~on_plane
     is_bg = valid & ~is_obj & (on_plane | (close & ~samp_obj))
     if not unique:

@@ -13,6 +13,15 @@ With ``score_on_border`` (default) "most inliers" is counted among the border-ba
 (all points break ties): the plane that explains the surroundings of the object, not a large face
 of the object itself.
 
+Beyond the paper (``RansacConfig.extra_planes``, default 1; 0 restores the single plane): after
+the dominant plane, further support planes are removed when they hold a share of the ring outside
+the box (``_extra_planes``): an object often touches two surfaces at once (a chair pushed against a
+table: floor and table top; a laptop: the wall behind it and the table top under it), and the
+second one, left in, glues the object to its neighbour in the clustering. Their hypotheses are
+three nearby ring points, so that a surface showing in only a short stretch of the ring is found,
+and an extra plane removes only its inliers connected in the image to the ring
+(``PlaneFit.on_plane`` applies the same at pixel level through the grid samples).
+
 All hypotheses are scored at once: (N, 3) points x (3, H) normals.
 """
 
@@ -21,6 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from objectfusion.labelling.config import RansacConfig
 
@@ -33,10 +43,30 @@ class PlaneFit:
     normal: np.ndarray
     d: float
     inliers: np.ndarray
+    # Further support planes removed with it (``RansacConfig.extra_planes``): ((3,) normal, d)
+    # pairs; ``inliers`` is then the union over all planes and ``distance`` the nearest plane.
+    extra: tuple = ()
 
     def distance(self, points: np.ndarray) -> np.ndarray:
-        """Unsigned distance of (N, 3) points to the plane, metres."""
-        return np.abs(points @ self.normal + self.d)
+        """Unsigned distance of (N, 3) points to the plane (the nearest of the removed planes
+        when there are extra ones), metres."""
+        out = np.abs(points @ self.normal + self.d)
+        for normal, d in self.extra:
+            out = np.minimum(out, np.abs(points @ normal + d))
+        return out
+
+    def on_plane(self, points: np.ndarray, threshold: float, sample_inlier: np.ndarray) -> np.ndarray:
+        """(N,) bool: which of (N, 3) points are removed: within ``threshold`` (metres) of the
+        dominant plane, or of an extra plane where ``sample_inlier`` ((N,) bool: the point's grid
+        sample is among ``inliers``) -- an extra plane removes only its part connected to the
+        ring outside the box, not a coplanar face of the object itself."""
+        out = np.abs(points @ self.normal + self.d) <= threshold
+        if self.extra:
+            near = np.zeros(len(out), dtype=bool)
+            for normal, d in self.extra:
+                near |= np.abs(points @ normal + d) <= threshold
+            out |= near & sample_inlier
+        return out
 
 
 def border_sides(pixel_uv: np.ndarray, box_xyxy, cfg: RansacConfig) -> np.ndarray:
@@ -106,8 +136,11 @@ def fit_plane_border_seeded(
     return fit_planes_border_seeded(points, pixel_uv, np.array([len(points)]), [box_xyxy], cfg, rng)[0]
 
 
-def _border_sides_batch(pixel_uv: np.ndarray, box_of: np.ndarray, boxes: np.ndarray, cfg: RansacConfig) -> np.ndarray:
-    """``border_sides`` for points of several boxes at once (box_of (N,) box number, boxes (B, 4))."""
+def _border_sides_batch(pixel_uv: np.ndarray, box_of: np.ndarray, boxes: np.ndarray, cfg: RansacConfig,
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """``border_sides`` for points of several boxes at once (box_of (N,) box number, boxes (B, 4)),
+    and (N,) bool: the point lies in the ring just outside its box (the box's sides do come from
+    that ring, not from the inner fallback band)."""
     x0, y0, x1, y1 = (boxes[:, k] for k in range(4))
     band = np.maximum(cfg.border_band_min_px, cfg.border_band_fraction * np.minimum(x1 - x0, y1 - y0))[box_of]
     u, v = pixel_uv[:, 0], pixel_uv[:, 1]
@@ -119,7 +152,8 @@ def _border_sides_batch(pixel_uv: np.ndarray, box_of: np.ndarray, boxes: np.ndar
     use_ring = np.bincount(box_of, weights=ring, minlength=len(boxes)) >= 3
     side_in = np.argmin(-out, axis=1)
     d = -out[n, side_in]
-    return np.where(use_ring[box_of], np.where(ring, side, -1), np.where((d >= 0) & (d <= band), side_in, -1))
+    sides = np.where(use_ring[box_of], np.where(ring, side, -1), np.where((d >= 0) & (d <= band), side_in, -1))
+    return sides, ring & use_ring[box_of]
 
 
 def fit_planes_border_seeded(points: np.ndarray, pixel_uv: np.ndarray, counts: np.ndarray, boxes, cfg: RansacConfig,
@@ -138,7 +172,7 @@ def fit_planes_border_seeded(points: np.ndarray, pixel_uv: np.ndarray, counts: n
     if not eligible.any():
         return out
     box_of = np.repeat(np.arange(n_box), counts)
-    sides = _border_sides_batch(pixel_uv, box_of, boxes, cfg)
+    sides, outer = _border_sides_batch(pixel_uv, box_of, boxes, cfg)
     # Points grouped by (box, side) in index order; side_start[b, s] = first of box b, side s.
     key = box_of * 5 + (sides + 1)
     grouped = np.argsort(key, kind="stable")
@@ -146,13 +180,15 @@ def fit_planes_border_seeded(points: np.ndarray, pixel_uv: np.ndarray, counts: n
     side_start = (np.cumsum(n_key.ravel()) - n_key.ravel()).reshape(n_box, 5)[:, 1:]
     side_count = n_key[:, 1:]
     h = cfg.iterations
-    hyp_box, first, size, draws = [], [], [], []
+    hyp_box, first, size, draws, extra_draws = [], [], [], [], {}
     for b in np.flatnonzero(eligible):
         sides_ok = np.flatnonzero(side_count[b] >= 3)  # sides with fewer than 3 points are skipped
         if not len(sides_ok):
             continue
         which = rng.integers(0, len(sides_ok), size=h)
         draws.append(rng.random((h, 3)))
+        if cfg.extra_planes > 0:  # drawn here, box after box, so that one box per call draws the same
+            extra_draws[b] = rng.random((cfg.extra_planes, cfg.extra_iterations, 3))
         hyp_box.append(b)
         first.append(side_start[b, sides_ok][which])
         size.append(side_count[b, sides_ok][which])
@@ -195,5 +231,119 @@ def fit_planes_border_seeded(points: np.ndarray, pixel_uv: np.ndarray, counts: n
             else:
                 normal, offset = nrm[best], float(d[best])
         if inliers.sum() >= cfg.min_inlier_fraction * n:
-            out[b] = PlaneFit(normal=normal, d=offset, inliers=inliers)
+            band = max(cfg.border_band_min_px, cfg.border_band_fraction * float(min(boxes[b, 2] - boxes[b, 0], boxes[b, 3] - boxes[b, 1])))
+            extra = (_extra_planes(pts, pixel_uv[sl], inliers, outer[sl], extra_draws[b], band, cfg)
+                     if cfg.extra_planes > 0 else [])
+            for normal_k, offset_k, inliers_k in extra:
+                inliers = inliers | inliers_k
+            out[b] = PlaneFit(normal=normal, d=offset, inliers=inliers,
+                              extra=tuple((normal_k, offset_k) for normal_k, offset_k, _ in extra))
+    return out
+
+
+def _refit(pts: np.ndarray, normal: np.ndarray, offset: float, inliers: np.ndarray, free: np.ndarray,
+           cfg: RansacConfig) -> tuple[np.ndarray, float, np.ndarray]:
+    """Least-squares refit of a plane on its inliers among ``free`` points, kept only when it does
+    not lose support there (as for the first plane)."""
+    if cfg.refine and inliers.sum() >= 3:
+        n2, d2 = fit_plane_least_squares(pts[inliers])
+        refined = (np.abs(pts @ n2 + d2) <= cfg.distance_threshold_m) & free
+        if refined.sum() >= inliers.sum():
+            return n2, d2, refined
+    return normal, offset, inliers
+
+
+def _connected_to_ring(inliers: np.ndarray, outer: np.ndarray, uv: np.ndarray, radius_px: float) -> np.ndarray:
+    """The inliers of a plane that are joined to its inliers in the ring outside the box through
+    inliers at most ``radius_px`` pixels apart (Chebyshev): the support surface that continues
+    from outside into the box, without the points of other surfaces the plane merely cuts (the
+    band across an object's front at the height of the top of a shorter object in front of it,
+    whose removal would split the object in two)."""
+    inl = np.flatnonzero(inliers)
+    if not len(inl):
+        return inliers
+    pairs = cKDTree(uv[inl]).query_pairs(radius_px, p=np.inf, output_type="ndarray")
+    # Connected components by min-label propagation with pointer jumping (a few passes over a few
+    # hundred pairs: cheaper here than building a scipy sparse graph).
+    m = len(inl)
+    label = np.arange(m)
+    p0, p1 = pairs[:, 0], pairs[:, 1]
+    for _ in range(m):
+        low = np.minimum(label[p0], label[p1])
+        new = label.copy()
+        np.minimum.at(new, p0, low)
+        np.minimum.at(new, p1, low)
+        new = new[new]
+        if np.array_equal(new, label):
+            break
+        label = new
+    touch = np.zeros(m, dtype=bool)
+    touch[label[outer[inl]]] = True
+    out = np.zeros_like(inliers)
+    out[inl[touch[label]]] = True
+    return out
+
+
+def _extra_planes(pts: np.ndarray, uv: np.ndarray, taken: np.ndarray, outer: np.ndarray, draws: np.ndarray,
+                  window_px: float, cfg: RansacConfig) -> list[tuple[np.ndarray, float, np.ndarray]]:
+    """Further support planes of one box after the first (``RansacConfig.extra_planes``).
+
+    Each round draws ``extra_iterations`` hypotheses among the points of the ring outside the box
+    that no removed plane explains yet, locally: a seed point and two points within ``window_px``
+    (Chebyshev, pixels) of it, so that the three lie on one surface even when that surface shows
+    in only a short stretch of the ring (the table top beside a chair pushed against it). The
+    plane with most inliers among those free ring points (then among all free points) keeps only
+    its inliers connected in the image to its ring inliers (``_connected_to_ring``), and is kept
+    when they are at least ``extra_plane_min_ring_fraction`` of the ring's points: a support
+    surface (table top, floor, wall) continues outside the box, a face of the object itself does
+    not. ``draws`` (rounds, H, 3) uniform [0, 1) numbers drawn by the caller (the same count for
+    every box, whatever the outcome, so that batched and per-box calls stay identical)."""
+    out = []
+    n_ring = int(outer.sum())
+    if n_ring < 3:
+        return out
+    thr = cfg.distance_threshold_m
+    for r in range(min(cfg.extra_planes, len(draws))):
+        free = ~taken
+        ring = np.flatnonzero(outer & free)
+        m = len(ring)
+        if m < 3 or m < cfg.extra_plane_min_ring_fraction * n_ring:
+            break
+        q = uv[ring]
+        u = draws[r]
+        seed = np.minimum((u[:, 0] * m).astype(np.int64), m - 1)
+        qs = q[seed]
+        close = (np.abs(qs[:, None, 0] - q[None, :, 0]) <= window_px) & (np.abs(qs[:, None, 1] - q[None, :, 1]) <= window_px)
+        cnt = close.sum(axis=1)  # >= 1: the seed itself
+        nb = np.nonzero(close)[1]  # the ring neighbours of each seed, seed after seed
+        nb_start = np.cumsum(cnt) - cnt
+        pick = nb_start[:, None] + np.minimum((u[:, 1:] * cnt[:, None]).astype(np.int64), cnt[:, None] - 1)
+        tri = ring[np.concatenate([seed[:, None], nb[pick]], axis=1)]
+        p0, p1, p2 = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
+        nrm = np.cross(p1 - p0, p2 - p0)
+        norm = np.linalg.norm(nrm, axis=1)
+        # Three pixels (nearly) on one image line span a plane through the camera centre, which
+        # holds every point of that pixel line whatever its depth: such samples are skipped.
+        e1, e2 = uv[tri[:, 1]] - uv[tri[:, 0]], uv[tri[:, 2]] - uv[tri[:, 0]]
+        area2 = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])  # twice the pixel triangle area
+        ok = (norm > 1e-9) & (area2 >= cfg.extra_min_pixel_area_fraction * window_px ** 2)
+        if not ok.any():
+            break
+        nrm = nrm[ok] / norm[ok, None]
+        d = -np.einsum("hj,hj->h", nrm, p0[ok])
+        dist = np.abs(pts @ nrm.T + d)
+        near = (dist <= thr) & free[:, None]
+        score = near[ring].sum(axis=0) * (len(pts) + 1) + near.sum(axis=0)
+        best = int(np.argmax(score))
+        normal, offset = nrm[best], float(d[best])
+        inliers = near[:, best]
+        normal, offset, inliers = _refit(pts, normal, offset, inliers, free, cfg)
+        need = cfg.extra_plane_min_ring_fraction * n_ring
+        if (inliers & outer).sum() < need:  # (cheap test first: the connected part is no larger)
+            break
+        inliers = _connected_to_ring(inliers, outer, uv, window_px)
+        if (inliers & outer).sum() < need or inliers.sum() < 3:
+            break
+        out.append((normal, offset, inliers))
+        taken = taken | inliers
     return out
