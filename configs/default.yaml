@@ -101,11 +101,19 @@ slam:
     # does.
     max_fuse_width: 320
 
-  # How the map is rendered for tracking (the model prediction).
+  # How the map is rendered for tracking (the model prediction), and for other views.
   render:
-    # Splat each surfel over its projected radius (kernel up to (2*splat_max+1)^2 pixels) so the
-    # prediction has no holes; 0 renders one pixel per surfel.
-    splat_max: 1
+    # Tracking prediction: splat each surfel over its projected radius (kernel up to
+    # (2*splat_max+1)^2 pixels) so the prediction has no holes; 0 renders one pixel per surfel. 0
+    # by default: with fusion and tracking both at 320x240 the map holds about one surfel per
+    # tracked pixel, and tracking against the surfel centres alone is as accurate as against the
+    # splatted discs (TUM fr1/xyz 250 frames: 16.05 vs 15.97 mm ATE; noisy synthetic loop 0.32 vs
+    # 0.59 mm; every 5th TUM frame 16.3 vs 16.3 mm) while the render costs about half as much.
+    # ElasticFusion splats (1).
+    splat_max: 0
+    # Splat half-size of renders made to be looked at or read per pixel (an application's
+    # reprojected masks, the viewer): these must be hole-free. Pixels.
+    view_splat_max: 1
     # In the prediction, surfels below the map's confidence threshold are drawn only where no
     # stable surfel covers the pixel (EF predicts from stable surfels only; this keeps the first
     # frames, which have no stable surfel yet, trackable).

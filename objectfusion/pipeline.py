@@ -151,7 +151,7 @@ class ObjectFusionPipeline:
         # render has no holes and costs 4x less than at 640x480 when fusion halves the frames).
         surfel_map = self.slam.map
         K_map = self.slam.fuse_intrinsics
-        render = render_map(surfel_map, pending.pose, K_map, splat_max=self.slam.config.render.splat_max)
+        render = render_map(surfel_map, pending.pose, K_map, splat_max=self.slam.config.render.view_splat_max)
         state = label_state(surfel_map)
         positions = surfel_positions(surfel_map)
         self.labeller.update(state, positions, render.index, render.vertex, scale_boxes(fused, K_map.width / self.intrinsics.width))
@@ -168,7 +168,7 @@ class ObjectFusionPipeline:
                 index = render.index
             else:
                 index = render_map(surfel_map, pending.pose, K_map, mask=self.slam.active_mask(),
-                                   splat_max=self.slam.config.render.splat_max).index
+                                   splat_max=self.slam.config.render.view_splat_max).index
             cls, inst = segment_render(index, state, self.config.segmentation)
             size = (self.intrinsics.height, self.intrinsics.width)
             out.class_masks[strategy], out.instance_masks[strategy] = upsample_nearest(cls, size), upsample_nearest(inst, size)

@@ -18,8 +18,9 @@ Method (vectorised, no loop over surfels or pixels):
 
 Why splat: a one-pixel-per-surfel render has holes wherever the surfel sampling is sparser than
 the pixel grid (new viewpoint, closer camera) and lets background surfels show through foreground
-gaps. Tracking wants a hole-free prediction (``splat_max=1`` covers surfels whose projected radius
-is up to about 1.5 px, which is what fusion creates: radius ~ sqrt(2) z / f). Fusion's data
+gaps. Views and reprojected masks want a hole-free render (``splat_max=1`` covers surfels whose
+projected radius is up to about 1.5 px, which is what fusion creates: radius ~ sqrt(2) z / f);
+tracking, at the map's own resolution, does as well against the points (RenderConfig). Fusion's data
 association instead renders points (``splat_max=0``) and searches a small window, as EF does with
 its super-sampled index map, so that each surfel is associated with the pixels nearest to it.
 
