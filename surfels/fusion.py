@@ -37,6 +37,8 @@ from surfels.map import SurfelMap
 from surfels.preprocess import Measurement
 from surfels.render import render_index
 
+_FAR = 1.0e6  # metres: the camera-frame centre of "no surfel" (fails every depth test)
+
 
 def _pose_tensors(T_wc: np.ndarray, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
     T = torch.as_tensor(np.asarray(T_wc, dtype=np.float64), dtype=torch.float32, device=device)
@@ -59,24 +61,43 @@ class SurfelFusion:
         self._ou = ou.reshape(-1)
         self._ov = ov.reshape(-1)
         self._cos_normal = math.cos(math.radians(fusion.assoc_normal_angle_deg))
+        # Unit viewing ray of every pixel, 3 x H*W planes (the measurement rays of association).
+        ray = torch.stack([
+            ((torch.arange(w, dtype=torch.float32, device=self.device) - intrinsics.cx) / intrinsics.fx).expand(h, w),
+            ((torch.arange(h, dtype=torch.float32, device=self.device) - intrinsics.cy) / intrinsics.fy)[:, None].expand(h, w),
+            torch.ones((h, w), dtype=torch.float32, device=self.device),
+        ]).reshape(3, -1)
+        self._ray_unit = ray / ray.norm(dim=0, keepdim=True)
 
-    def _compatible(self, surfel_map, cand, v_q, n_q, ray, tol, R_wc, t_wc):
-        """Association test of candidate surfel rows ``cand`` (any shape, -1 = none) with measurements
-        (camera-frame vertex, normal, unit ray and depth tolerance, broadcast against ``cand``).
-        Returns (ok, squared distance of the surfel centre to the measurement ray)."""
-        has = cand >= 0
-        safe = cand.clamp(min=0).reshape(-1)
-        # Candidates in the camera frame, p_c = R_wc^T p_w - R_wc^T t_wc, as x, y, z planes.
+    def _pixel_table(self, surfel_map: SurfelMap, index: torch.Tensor, R_wc: torch.Tensor, t_wc: torch.Tensor) -> torch.Tensor:
+        """6 x (H*W + 1) float32: per index-map pixel the camera-frame centre (rows 0-2) and normal
+        (rows 3-5) of its surfel. Empty pixels, and the extra last column that slot -1 reads, hold
+        a centre far away (every depth test fails) and a zero normal. Built once per frame, so the
+        association tests read a small table instead of transforming every candidate."""
+        n_pix = index.numel()
+        table = torch.zeros((6, n_pix + 1), dtype=torch.float32, device=index.device)
+        table[:3] = _FAR
+        hit = torch.nonzero(index >= 0).squeeze(1)
+        rows = index.index_select(0, hit)
         R_cw = R_wc.T
-        px, py, pz = rigid_planes(R_cw, -(R_cw @ t_wc), surfel_map.position.index_select(0, safe)).view(3, *cand.shape)
-        nx, ny, nz = torch.mm(R_cw, surfel_map.normal.index_select(0, safe).T).view(3, *cand.shape)
-        close = (pz - v_q[..., 2]).abs() < tol
-        aligned = (nx * n_q[..., 0] + ny * n_q[..., 1] + nz * n_q[..., 2]) > self._cos_normal
-        along = px * ray[..., 0] + py * ray[..., 1] + pz * ray[..., 2]
-        perp2 = px * px + py * py + pz * pz - along * along
-        return has & close & aligned, perp2
+        # p_c = R_wc^T p_w - R_wc^T t_wc, n_c = R_wc^T n_w, as 3 x P planes.
+        table[:3].index_copy_(1, hit, rigid_planes(R_cw, -(R_cw @ t_wc), surfel_map.position.index_select(0, rows)))
+        table[3:].index_copy_(1, hit, torch.mm(R_cw, surfel_map.normal.index_select(0, rows).T))
+        return table
 
-    def _fill_slots(self, surfel_map: SurfelMap, index: torch.Tensor, R_wc: torch.Tensor, t_wc: torch.Tensor) -> torch.Tensor:
+    def _compatible(self, cand: torch.Tensor, v_q, n_q, ray, tol):
+        """Association test of candidates ``cand`` (6 x ... columns of :meth:`_pixel_table`) with
+        measurements (camera-frame vertex, normal and unit ray as 3 x ... planes, depth tolerance
+        ..., broadcast against the candidates). Returns (ok, squared distance of the surfel centre
+        to the measurement ray)."""
+        px, py, pz, nx, ny, nz = cand
+        close = (pz - v_q[2]).abs() < tol
+        aligned = (nx * n_q[0] + ny * n_q[1] + nz * n_q[2]) > self._cos_normal
+        along = px * ray[0] + py * ray[1] + pz * ray[2]
+        perp2 = px * px + py * py + pz * pz - along * along
+        return close & aligned, perp2
+
+    def _fill_slots(self, index: torch.Tensor, table: torch.Tensor) -> torch.Tensor:
         """(H*W,) int64: for every pixel of the flat index map, the index-map pixel ("slot") of its
         candidate surfel: its own where a surfel projects there, else the nearest-depth surfel of
         its (2 w + 1)^2 window (-1 where the window is empty). One window minimum, no per-pixel loop."""
@@ -85,11 +106,8 @@ class SurfelFusion:
         has = index >= 0
         if k == 0:
             return torch.where(has, torch.arange(h * w, device=index.device), torch.full_like(index, -1))
-        hit = torch.nonzero(has).squeeze(1)
-        z = torch.full((h * w,), float("inf"), device=index.device)
-        # Camera-frame depth of each pixel's surfel: z = r3 . (p_w - t_wc), r3 the camera z axis.
-        r3 = R_wc[:, 2]
-        z.index_copy_(0, hit, torch.mv(surfel_map.position.index_select(0, index.index_select(0, hit)), r3) - torch.dot(t_wc, r3))
+        # Camera-frame depth of each pixel's surfel (inf where none).
+        z = torch.where(has, table[2, : h * w], float("inf"))
         arg, found = window_argmin(z, h, w, k)
         slots = torch.where(has, torch.arange(h * w, device=index.device), arg)
         return torch.where(found | has, slots, torch.full_like(slots, -1))
@@ -127,16 +145,17 @@ class SurfelFusion:
         n_fused = 0
         if len(surfel_map) > 0 and q.numel() > 0:
             tol = cfg.assoc_depth_abs + cfg.assoc_depth_rel * z_q
-            ray = v_q / z_q[:, None]
-            ray = ray / ray.norm(dim=1, keepdim=True)
             # Stage 1: the surfel that owns the measurement's own pixel (nearly always the nearest
             # to its ray) or, where no surfel centre projects (about half the pixels of a point
             # render at the map's own density), the frontmost surfel of the window. Stage 2, only
             # for pixels that failed: the rest of the window.
-            own_slot = self._fill_slots(surfel_map, index, R_wc, t_wc).index_select(0, q)
-            own = index.index_select(0, own_slot.clamp(min=0))
-            own = torch.where(own_slot >= 0, own, torch.full_like(own, -1))
-            ok0 = self._compatible(surfel_map, own, v_q, n_q, ray, tol, R_wc, t_wc)[0]
+            table = self._pixel_table(surfel_map, index, R_wc, t_wc)
+            empty_col = index.numel()  # the table's far column, read by slot -1
+            own_slot = self._fill_slots(index, table).index_select(0, q)
+            own = table.index_select(1, torch.where(own_slot >= 0, own_slot, empty_col))
+            vq_t, nq_t = v_q.T, n_q.T  # 3 x Q planes (views)
+            ray_t = self._ray_unit.index_select(1, q)
+            ok0 = self._compatible(own, vq_t, nq_t, ray_t, tol)[0]
             matched_slot = torch.where(ok0, own_slot, matched_slot)
             # A pixel whose window holds no surfel at all (own_slot -1: new surface) has nothing
             # to search.
@@ -148,10 +167,10 @@ class SurfelFusion:
                 cu = (qr[:, None] % w + ou[None, :]).clamp_(0, w - 1)
                 cv = (qr[:, None] // w + ov[None, :]).clamp_(0, h - 1)
                 slot = cv * w + cu  # (F, K-1) index-map pixels of the candidates
-                cand = index.index_select(0, slot.view(-1)).view(slot.shape)
+                cand = table.index_select(1, slot.view(-1)).view(6, *slot.shape)
                 ok, perp2 = self._compatible(
-                    surfel_map, cand, v_q.index_select(0, rest)[:, None, :], n_q.index_select(0, rest)[:, None, :],
-                    ray.index_select(0, rest)[:, None, :], tol.index_select(0, rest)[:, None], R_wc, t_wc,
+                    cand, vq_t.index_select(1, rest)[:, :, None], nq_t.index_select(1, rest)[:, :, None],
+                    ray_t.index_select(1, rest)[:, :, None], tol.index_select(0, rest)[:, None],
                 )
                 score = torch.where(ok, perp2, torch.full_like(perp2, float("inf")))
                 best_score, best_k = score.min(dim=1)

@@ -367,10 +367,10 @@ class FrameToModelTracker:
         base = self.model_level(model)
         T_rw = _rigid_inverse(np.asarray(model.T_wc, dtype=np.float64))
         R = torch.as_tensor(T_rw[:3, :3], dtype=torch.float32, device=device)
-        t = torch.as_tensor(T_rw[:3, 3], dtype=torch.float32, device=device)
         h, w = model.index.shape
-        # Into the render camera frame, as 3 x H x W planes (one matrix product each).
-        vert = torch.addmm(t[:, None], R, model.vertex.to(device=device, dtype=torch.float32).reshape(-1, 3).T)
+        # In the render camera frame, as 3 x H x W planes: the vertices from the render's depth
+        # (its camera-frame z along each pixel ray), the normals by one matrix product.
+        vert = vertex_planes(model.depth.to(device=device, dtype=torch.float32), model.intrinsics).reshape(3, -1)
         nrm = R @ model.normal.to(device=device, dtype=torch.float32).reshape(-1, 3).T
         # Pixels with no surfel or a degenerate normal never associate.
         valid = (model.index.to(device) >= 0).reshape(-1) & ((nrm * nrm).sum(0) > 0.25)
