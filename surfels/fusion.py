@@ -204,17 +204,23 @@ class SurfelFusion:
                 c = surfel_map.confidence.index_select(0, rows)
                 w_ok = A[:, 1]
                 denom = (c + w_ok)[:, None]
-                upd = w_ok > 0
-                pos = (c[:, None] * surfel_map.position.index_select(0, rows) + A[:, 2:5]) / denom
-                nrm = c[:, None] * surfel_map.normal.index_select(0, rows) + A[:, 5:8]
-                nrm = nrm / nrm.norm(dim=1, keepdim=True).clamp(min=1e-12)
-                col = (c[:, None] * surfel_map.color.index_select(0, rows) + A[:, 8:11]) / denom
-                rad = (c * surfel_map.radius.index_select(0, rows) + A[:, 11]) / denom[:, 0]
-                ur = rows[upd]
-                surfel_map.position.index_copy_(0, ur, pos[upd])
-                surfel_map.normal.index_copy_(0, ur, nrm[upd])
-                surfel_map.color.index_copy_(0, ur, col[upd])
-                surfel_map.radius.index_copy_(0, ur, rad[upd])
+                # Surfels whose every measurement was too coarse (w_ok = 0) keep their geometry
+                # and colour bit for bit; a where per channel is much cheaper than boolean-mask
+                # gathers of the updated rows.
+                upd = (w_ok > 0)[:, None]
+                old = surfel_map.position.index_select(0, rows)
+                pos = torch.where(upd, (c[:, None] * old + A[:, 2:5]) / denom, old)
+                old = surfel_map.normal.index_select(0, rows)
+                nrm = c[:, None] * old + A[:, 5:8]
+                nrm = torch.where(upd, nrm / nrm.norm(dim=1, keepdim=True).clamp(min=1e-12), old)
+                old = surfel_map.color.index_select(0, rows)
+                col = torch.where(upd, (c[:, None] * old + A[:, 8:11]) / denom, old)
+                old = surfel_map.radius.index_select(0, rows)
+                rad = torch.where(upd[:, 0], (c * old + A[:, 11]) / denom[:, 0], old)
+                surfel_map.position.index_copy_(0, rows, pos)
+                surfel_map.normal.index_copy_(0, rows, nrm)
+                surfel_map.color.index_copy_(0, rows, col)
+                surfel_map.radius.index_copy_(0, rows, rad)
                 surfel_map.confidence.index_copy_(0, rows, c + A[:, 0])
                 surfel_map.t.index_fill_(0, rows, int(frame))
                 n_fused = int(rows.numel())
