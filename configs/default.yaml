@@ -184,10 +184,13 @@ slam:
     convergence_eps: 1.0e-06
     # Stop iterating a level when the Gauss-Newton update moves the camera by less than this
     # (metres) AND rotates it by less than convergence_rotation_rad: further steps change the pose
-    # by far less than the sensor resolves, so easy frames use fewer iterations. 0 = never.
-    convergence_translation_m: 0.0001
-    # Rotation part of the test above (radians; 1e-4 rad moves a point 2 m away by 0.2 mm).
-    convergence_rotation_rad: 0.0001
+    # by far less than the sensor resolves, so easy frames use fewer iterations. 0 = never. 2e-4 m
+    # / 2e-4 rad (a point 2 m away moves 0.4 mm) against 1e-4: one iteration fewer per frame on
+    # average, the same ATE (TUM fr1/xyz 250 frames 16.07 vs 16.09 mm; every 5th frame 16.3 vs
+    # 16.3 mm; noisy synthetic loop 0.31 vs 0.32 mm).
+    convergence_translation_m: 0.0002
+    # Rotation part of the test above (radians).
+    convergence_rotation_rad: 0.0002
     # Torch intra-op threads to use (process-wide setting, applied at construction); 0 = leave as
     # is.
     num_threads: 0

@@ -7,7 +7,8 @@ fixed cost of ~100 small numpy / scipy calls per box. Here the work is done once
 the samples and pixels of all boxes, tagged with their box number:
 
 - the sample grids of all boxes are gathered with one fancy index;
-- the cluster radius of every box (a quantile of its grid spacing) comes from one sort;
+- the cluster radius of every box (a quantile of its grid spacing) comes from one np.partition
+  of that box's spacings;
 - Algorithm 4: the radius pairs come from one Kd-tree per box at that box's radius (measured:
   1.9 ms for 10 boxes against 2.9 ms for one 4-D tree over all boxes with the box number as a
   far-apart 4th coordinate, which also needs a per-box radius filter afterwards), then ONE
@@ -213,7 +214,9 @@ def select_frame_surfels(index: np.ndarray, vertex: np.ndarray, boxes_xyxy: Sequ
         g_valid = g_idx >= 0
         g_in = (g_v >= box[blk, 1]) & (g_v < box[blk, 3]) & (g_u >= box[blk, 0]) & (g_u < box[blk, 2])
     nb = len(ids)
-    g_ver = vertex_flat[prow * w_img + pcol].astype(np.float64)
+    # np.take / np.compress along axis 0 for (M, 3) rows throughout: the same rows, ~4x (index)
+    # and ~6x (mask) cheaper than fancy / boolean indexing of a 2-D array.
+    g_ver = np.take(vertex_flat, prow * w_img + pcol, axis=0).astype(np.float64)
     # The boxes each box's exclusivity is counted against (all boxes passed in, as per box).
     xy_all = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
     others = other_box_mask(xy_all, cfg.nested_fraction)
@@ -227,21 +230,26 @@ def select_frame_surfels(index: np.ndarray, vertex: np.ndarray, boxes_xyxy: Sequ
     right = right[ok[right] & ok[right + 1]]
     a = np.concatenate([down + gw[blk[down]], right + 1])
     pair0 = np.concatenate([down, right])
-    spacing = _norm3(g_ver[a] - g_ver[pair0])
+    spacing = _norm3(np.take(g_ver, a, axis=0) - np.take(g_ver, pair0, axis=0))
     sp_box = blk[pair0]
     radius = np.full(nb, float(cc.radius_m))
     if spacing.size:
-        order = np.lexsort((spacing, sp_box))
         n_sp = np.bincount(sp_box, minlength=nb)
-        sp_start = np.concatenate([[0], np.cumsum(n_sp)[:-1]])
         has = n_sp > 0
         kth = np.minimum(n_sp - 1, (cc.spacing_quantile * (n_sp - 1)).astype(np.int64))
-        q = spacing[order[(sp_start + kth)[has]]]
+        # The kth smallest spacing of each box by np.partition of its own values (the same order
+        # statistic as a (box, spacing) lexsort of all pairs, ~5x cheaper): the vertical pairs,
+        # then the horizontal ones, are each in flat sample order, hence grouped by box.
+        n_down = len(down)
+        cut_d = np.searchsorted(sp_box[:n_down], np.arange(nb + 1))
+        cut_r = n_down + np.searchsorted(sp_box[n_down:], np.arange(nb + 1))
+        q = np.array([np.partition(np.concatenate([spacing[cut_d[j]:cut_d[j + 1]], spacing[cut_r[j]:cut_r[j + 1]]]),
+                                   kth[j])[kth[j]] for j in np.flatnonzero(has)], dtype=np.float64)
         radius[has] = np.maximum(radius[has], cc.spacing_factor * q)
 
     # --- the valid samples (row-major per box) and their image-grid edges ---------------------
     sample = np.flatnonzero(g_valid)
-    pts, s_box = g_ver[sample], blk[sample]
+    pts, s_box = np.take(g_ver, sample, axis=0), blk[sample]
     uv = np.stack([g_u[sample], g_v[sample]], axis=1)
     s_in = g_in[sample]
     n_pts = np.bincount(s_box, minlength=nb)
@@ -253,8 +261,8 @@ def select_frame_surfels(index: np.ndarray, vertex: np.ndarray, boxes_xyxy: Sequ
         r_all = flat[lj < gw[blk] - 1]
         d_all = flat[li < gh[blk] - 1]
         e = np.concatenate([np.stack([num[r_all], num[r_all + 1]], 1), np.stack([num[d_all], num[d_all + gw[blk[d_all]]]], 1)])
-        e = e[(e[:, 0] >= 0) & (e[:, 1] >= 0)]
-        edges = e[_norm3(pts[e[:, 0]] - pts[e[:, 1]]) <= cc.grid_edge_max_m]
+        e = np.compress((e[:, 0] >= 0) & (e[:, 1] >= 0), e, axis=0)
+        edges = np.compress(_norm3(np.take(pts, e[:, 0], axis=0) - np.take(pts, e[:, 1], axis=0)) <= cc.grid_edge_max_m, e, axis=0)
 
     # --- border-seeded RANSAC (the generator's draws stay in box order) ------------------------
     inlier = np.zeros(len(sample), dtype=bool)
@@ -276,22 +284,25 @@ def select_frame_surfels(index: np.ndarray, vertex: np.ndarray, boxes_xyxy: Sequ
     obj = np.zeros(len(sample), dtype=bool)
     if len(rest):
         r_box = s_box[rest]
-        pts_rest = pts[rest]
+        pts_rest = np.take(pts, rest, axis=0)
         n_rest = np.bincount(r_box, minlength=nb)
         r_start = np.concatenate([[0], np.cumsum(n_rest)[:-1]])
         pairs = [np.zeros((0, 2), np.int64)]
         for j in np.flatnonzero(n_rest > 1):
             sl = slice(r_start[j], r_start[j] + n_rest[j])
-            tree = cKDTree(pts_rest[sl], balanced_tree=False)
+            # Unbalanced, uncompacted tree: cheaper to build for a few hundred points; the pair set
+            # (all that the components depend on) is the same whatever the tree layout.
+            tree = cKDTree(pts_rest[sl], balanced_tree=False, compact_nodes=False)
             pairs.append(tree.query_pairs(float(radius[j]), output_type="ndarray") + r_start[j])
         pairs = np.concatenate(pairs)
         remap = np.full(len(sample), -1, dtype=np.int64)
         remap[rest] = np.arange(len(rest))
         ge = remap[edges]
-        ge = ge[(ge[:, 0] >= 0) & (ge[:, 1] >= 0)]
+        ge = np.compress((ge[:, 0] >= 0) & (ge[:, 1] >= 0), ge, axis=0)
         allp = np.concatenate([pairs.reshape(-1, 2), ge])
         m = len(rest)
-        graph = coo_matrix((np.ones(len(allp), dtype=bool), (allp[:, 0], allp[:, 1])), shape=(m, m))
+        # float64 weights: connected_components converts the graph to float64 anyway (one copy less).
+        graph = coo_matrix((np.ones(len(allp), dtype=np.float64), (allp[:, 0], allp[:, 1])), shape=(m, m))
         # Components are numbered in order of their first node, so those of one box are
         # consecutive and in the same order as in a per-box call.
         n_comp, labels = connected_components(graph, directed=False)
@@ -306,13 +317,13 @@ def select_frame_surfels(index: np.ndarray, vertex: np.ndarray, boxes_xyxy: Sequ
         else:
             inside = s_in[rest]
             li_ = labels[inside]
-            excl_s = np.ones(len(rest), dtype=bool)
-            uv_rest = uv[rest]
-            for j in range(nb):
-                o_xy = xy_all[others[ids[j]]]
-                if len(o_xy):
-                    sl = slice(r_start[j], r_start[j] + n_rest[j])
-                    excl_s[sl] = exclusive_samples(uv_rest[sl], o_xy)
+            # exclusive_samples for every box at once: (R, B) "sample in box c" tests against all
+            # boxes, masked by which boxes count against the sample's own box (the same boolean
+            # tests as the per-box call, without its Python loop over boxes).
+            uv_rest = np.take(uv, rest, axis=0)
+            in_c = ((uv_rest[:, 0, None] >= xy_all[None, :, 0]) & (uv_rest[:, 0, None] < xy_all[None, :, 2])
+                    & (uv_rest[:, 1, None] >= xy_all[None, :, 1]) & (uv_rest[:, 1, None] < xy_all[None, :, 3]))
+            excl_s = ~(in_c & others[np.asarray(ids, dtype=np.int64)[r_box]]).any(axis=1)
             excl = np.bincount(li_, weights=excl_s[inside], minlength=n_comp) / np.maximum(
                 np.bincount(li_, minlength=n_comp), 1)
             u, v = uv[rest, 0], uv[rest, 1]
@@ -356,8 +367,9 @@ def select_frame_surfels(index: np.ndarray, vertex: np.ndarray, boxes_xyxy: Sequ
     # Per box: the cell of each pixel row / column (small vectors), the box's pixels by slicing.
     cells, idx, ver, pix = [], [], [], []
     for j, p in enumerate(P):
-        ci = np.clip((np.arange(p.r0, p.r1) - p.f0) // p.s, 0, p.gh - 1)
-        cj = np.clip((np.arange(p.c0, p.c1) - p.e0) // p.s, 0, p.gw - 1)
+        # (integer clip by minimum / maximum: np.clip's Python wrapper costs more than the work)
+        ci = np.minimum(np.maximum((np.arange(p.r0, p.r1) - p.f0) // p.s, 0), p.gh - 1)
+        cj = np.minimum(np.maximum((np.arange(p.c0, p.c1) - p.e0) // p.s, 0), p.gw - 1)
         cells.append((start[j] + ci[:, None] * p.gw + cj[None, :]).ravel())
         pix.append((np.arange(p.r0, p.r1)[:, None] * w_img + np.arange(p.c0, p.c1)[None, :]).ravel())
         idx.append(index[p.r0:p.r1, p.c0:p.c1].ravel())
@@ -365,7 +377,7 @@ def select_frame_surfels(index: np.ndarray, vertex: np.ndarray, boxes_xyxy: Sequ
     cell, idx, ver = np.concatenate(cells), np.concatenate(idx), np.concatenate(ver)
     xb = np.repeat(np.arange(nb), ph * pw)
     valid = idx >= 0
-    close = g_valid[cell] & (_norm3(ver - g_ver[cell]) <= cfg.inherit_radius_factor * radius[xb])
+    close = g_valid[cell] & (_norm3(ver - np.take(g_ver, cell, axis=0)) <= cfg.inherit_radius_factor * radius[xb])
     on_plane = np.zeros(len(idx), dtype=bool)
     x_start = np.concatenate([[0], np.cumsum(ph * pw)[:-1]])
     g_inl = np.zeros(len(blk), dtype=bool)

@@ -68,6 +68,7 @@ more than k labels is deterministic.
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -224,6 +225,70 @@ def _put_rows(arr: np.ndarray, rows: np.ndarray, value: np.ndarray) -> None:
         flat[rows] = value.view(flat.dtype)[:, 0]
 
 
+def _to_f32(x: np.ndarray) -> np.ndarray:
+    """float16 -> float32 through torch's vectorised conversion: exact (every half is a float32),
+    ~10x cheaper than numpy's element loop on a few 10 k values."""
+    return torch.from_numpy(np.ascontiguousarray(x)).float().numpy()
+
+
+def _to_f16(x: np.ndarray) -> np.ndarray:
+    """float32 -> float16 through torch's vectorised conversion: the same IEEE round-to-nearest-
+    even as numpy's cast (checked bit for bit on 10 M values, subnormals and overflow to inf
+    included; a NaN stays NaN, only its payload bits may differ), ~10x cheaper."""
+    return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)).to(torch.float16).numpy()
+
+
+_LITTLE = sys.byteorder == "little"
+
+
+def _take_slots(arr: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """arr[rows].T as a contiguous (w, M) array for an (N, w) array (slots as rows). Through the
+    packed 1-D view: one 1-D gather of M packed words, then each slot is a shift of them (little-
+    endian: slot j is bits [8 j s, 8 (j + 1) s) of the word, s = itemsize), instead of a 2-D
+    gather and a transpose of (M, w) (numpy's transposing copy of short rows is slow)."""
+    flat = _packed(arr)
+    if flat is None or not _LITTLE:
+        return np.ascontiguousarray(arr[rows].T)
+    word = flat[rows]
+    w, bits = arr.shape[1], 8 * arr.itemsize
+    out = np.empty((w, len(rows)), dtype=np.dtype(f"u{arr.itemsize}"))
+    for j in range(w):
+        np.copyto(out[j], word >> np.asarray(bits * j, word.dtype), casting="unsafe")  # truncation keeps the slot's bits
+    return out.view(arr.dtype)
+
+
+def _put_slots(arr: np.ndarray, rows: np.ndarray, value: np.ndarray) -> None:
+    """arr[rows] = value.T for an (N, w) array and (w, M) slot rows already of arr's dtype: the
+    slots are packed into one word per row by shifts (the inverse of ``_take_slots``)."""
+    flat = _packed(arr)
+    if flat is None or not _LITTLE:
+        arr[rows] = value.T
+        return
+    w, bits = arr.shape[1], 8 * arr.itemsize
+    slots = np.ascontiguousarray(value).view(np.dtype(f"u{arr.itemsize}"))
+    word = slots[0].astype(flat.dtype)
+    for j in range(1, w):
+        word |= slots[j].astype(flat.dtype) << np.asarray(bits * j, flat.dtype)
+    flat[rows] = word
+
+
+def _stable_desc_rank(p: np.ndarray) -> np.ndarray:
+    """(n, M) uint8 (n < 256): position of each slot in the stable descending order of its column
+    of p (n, M) float32 -- the inverse permutation of ``np.argsort(-p, axis=0, kind="stable")``
+    when no value is NaN (ties, -0.0 == 0.0 included, keep slot order: slot i precedes slot j > i
+    unless p[j] > p[i]). n (n - 1) / 2 vector comparisons in uint8 (bool viewed as 0 / 1, no
+    casts): ~8x cheaper than a sort along a short axis."""
+    n = len(p)
+    rank = np.zeros(p.shape, dtype=np.uint8)
+    one = np.uint8(1)
+    for i in range(n):
+        for j in range(i + 1, n):
+            ahead = (p[i] >= p[j]).view(np.uint8)  # 1: slot i before slot j
+            rank[j] += ahead
+            rank[i] += one - ahead
+    return rank
+
+
 def _host(t: torch.Tensor) -> np.ndarray | None:
     """Zero-copy numpy view of a CPU tensor (writes go through), None for other devices."""
     return t.detach().numpy() if t.device.type == "cpu" else None
@@ -259,6 +324,9 @@ def fuse_observations(
     c = _as_np(labels).astype(np.int64, copy=False).reshape(-1)
     if bool(((c < 0) | (c >= NUM_LABELS)).any()):
         raise ValueError(f"fuse_observations: labels must lie in 0..{NUM_LABELS - 1}")
+    # Label ids (0..80, 255 = empty) as int16 from here on: the same comparisons as in int64 at a
+    # quarter of the memory traffic on the (k + 1, M) slot arrays.
+    c = c.astype(np.int16)
     f32 = np.float32
     a = np.clip(_as_np(strengths).astype(f32, copy=False).reshape(-1), f32(1e-6), f32(1.0 - 1e-6))
     b = (f32(1.0) - a) / f32(NUM_LABELS - 1)
@@ -268,22 +336,24 @@ def fuse_observations(
     if on_host:
         ids_all, probs_all, lam_all, top_all, _, inst_all = views
         gather = lambda arr: _take_rows(arr, rows_np)  # noqa: E731
+        gather_slots = lambda arr: _take_slots(arr, rows_np)  # noqa: E731
     else:
         rows_dev = torch.from_numpy(rows_np).to(state.ids.device)
         gather = lambda t: t[rows_dev].cpu().numpy()  # noqa: E731
+        gather_slots = lambda t: np.ascontiguousarray(t[rows_dev].cpu().numpy().T)  # noqa: E731
         ids_all, probs_all, lam_all, top_all, _, inst_all = (
             state.ids, state.probs, state.lam, state.top, state.top_p, state.instance)
 
     # Slots as rows: (k, M) arrays, so that every per-surfel reduction is a few vector ops.
-    ids = np.ascontiguousarray(gather(ids_all).T, dtype=np.int64)  # (k, M); empty slots hold id 255 and probability 0
+    ids = gather_slots(ids_all).astype(np.int16)  # (k, M); empty slots hold id 255 and probability 0
     valid = ids != EMPTY_ID
-    p = np.ascontiguousarray(gather(probs_all).T, dtype=f32)
+    p = _to_f32(gather_slots(probs_all))
     n_rest = (NUM_LABELS - valid.sum(axis=0)).astype(f32)
     rest = np.maximum(f32(1.0) - _col_sum(p), floor * n_rest)
     u = rest / np.maximum(n_rest, f32(1.0))
 
     # The surfel's label before this frame (-1: none), for eq. 18 (cached by the last update).
-    old_label = gather(top_all).reshape(-1).astype(np.int64)
+    old_label = gather(top_all).reshape(-1).astype(np.int16)
     old_label[old_label == EMPTY_ID] = -1
 
     # eq. 16: prior x likelihood (explicit entries, the new entry for c, and the uniform rest).
@@ -295,7 +365,7 @@ def fuse_observations(
     rest_new = np.maximum(rest - u_c, f32(0.0)) * b
 
     # eq. 18: lambda grows on a label match, shrinks on a mismatch, unchanged without history.
-    lam = gather(lam_all).reshape(-1).astype(f32)
+    lam = _to_f32(gather(lam_all).reshape(-1))
     factor = np.where(old_label == c, f32(1.0 + cfg.theta_lambda), f32(1.0 - cfg.theta_lambda))
     lam = np.clip(np.where(old_label >= 0, lam * factor, lam), f32(cfg.lambda_min), f32(cfg.lambda_max))
 
@@ -313,15 +383,27 @@ def fuse_observations(
     k = state.top_k
     all_p = np.concatenate([p_new, cand[None]], axis=0)
     all_ids = np.concatenate([ids, np.where(has_c, EMPTY_ID, c)[None]], axis=0)
-    slot = np.ascontiguousarray(np.argsort(-all_p.T, axis=1, kind="stable")[:, :k].T)
-    kept_p = np.take_along_axis(all_p, slot, axis=0)
-    kept_ids = np.take_along_axis(all_ids, slot, axis=0)
-    rest_final = rest_new + (_col_sum(all_p) - _col_sum(kept_p))
+    if np.isnan(all_p).any():  # NaN sorts last in numpy; the rank comparisons would not
+        slot = np.ascontiguousarray(np.argsort(-all_p.T, axis=1, kind="stable")[:, :k].T)
+        kept_p = np.take_along_axis(all_p, slot, axis=0)
+        kept_ids = np.take_along_axis(all_ids, slot, axis=0)
+    else:
+        # The same order by scattering each slot to its rank: (k + 1) k / 2 comparisons and two
+        # flat scatters instead of a sort along a length-5 axis and two take_along_axis.
+        m = all_p.shape[1]
+        dest = (_stable_desc_rank(all_p).astype(np.intp) * m + np.arange(m)).ravel()
+        sorted_p = np.empty(all_p.size, dtype=all_p.dtype)
+        sorted_p[dest] = all_p.ravel()
+        sorted_ids = np.empty(all_ids.size, dtype=all_ids.dtype)
+        sorted_ids[dest] = all_ids.ravel()
+        kept_p, kept_ids = sorted_p[:k * m].reshape(k, m), sorted_ids[:k * m].reshape(k, m)
+    kept_sum = _col_sum(kept_p)
+    rest_final = rest_new + (_col_sum(all_p) - kept_sum)
 
     # Normalise (the constant Z), flooring every label so no surfel is locked for ever.
     kept_valid = kept_ids != EMPTY_ID
     n_rest_new = (NUM_LABELS - kept_valid.sum(axis=0)).astype(f32)
-    z = _col_sum(kept_p) + rest_final
+    z = kept_sum + rest_final
     kept_p = np.where(kept_valid, np.maximum(kept_p / z, floor), f32(0.0))
     rest_final = np.maximum(rest_final / z, floor * n_rest_new)
     kept_p = kept_p / (_col_sum(kept_p) + rest_final)
@@ -337,8 +419,9 @@ def fuse_observations(
     top = np.where(best_p > u_new, best_id, EMPTY_ID)
     top_p = np.where(top != EMPTY_ID, best_p, f32(0.0))
 
-    out = {"ids": np.ascontiguousarray(kept_ids.T, dtype=np.uint8), "probs": np.ascontiguousarray(kept_p.T, dtype=np.float16), "lam": lam[:, None], "top": top[:, None].astype(np.uint8),
-           "top_p": top_p[:, None]}
+    # ids / probs stay (k, M) slot rows (``_put_slots`` packs them); float16 through torch.
+    out = {"ids": kept_ids.astype(np.uint8), "probs": _to_f16(kept_p), "lam": _to_f16(lam)[:, None],
+           "top": top[:, None].astype(np.uint8), "top_p": _to_f16(top_p)[:, None]}
     if instance_ids is not None:
         inst = gather(inst_all).reshape(-1)
         tid = _as_np(instance_ids).reshape(-1).astype(inst.dtype)
@@ -346,10 +429,14 @@ def fuse_observations(
         out["instance"] = np.where(top == BACKGROUND, 0, inst)[:, None]
     for name, value in out.items():
         target = getattr(state, name)
+        slots = name in ("ids", "probs")  # (k, M) slot rows, the others (M, 1)
         if on_host:
-            _put_rows(_host(target), rows_np, value)
+            if slots:
+                _put_slots(_host(target), rows_np, value)
+            else:
+                _put_rows(_host(target), rows_np, value)
         else:
-            target[rows_dev] = torch.from_numpy(value).to(target.device, target.dtype)
+            target[rows_dev] = torch.from_numpy(np.ascontiguousarray(value.T) if slots else value).to(target.device, target.dtype)
 
 
 def _as_np(x) -> np.ndarray:

@@ -413,6 +413,28 @@ class SemanticLabeller:
                                  positions[torch.from_numpy(rows).to(positions.device)], frame_tid, class_of)
 
 
+def _unique_first(key: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(key, return_index=True)`` for (E,) non-negative int64 keys: (sorted unique keys,
+    index of the first occurrence of each). Sorts the values key * E + position (one value sort,
+    ~4x cheaper than the stable argsort behind np.unique's return_index); falls back to np.unique
+    when that product could overflow int64."""
+    e = len(key)
+    if e == 0 or key.min() < 0 or int(key.max()) >= (1 << 62) // max(e, 1):
+        return np.unique(key, return_index=True)
+    both = np.sort(key.astype(np.int64) * e + np.arange(e, dtype=np.int64))
+    k = both // e
+    new = np.r_[True, k[1:] != k[:-1]]
+    return k[new], both[new] % e
+
+
+def _sort_keys(key: np.ndarray) -> np.ndarray:
+    """np.sort of (E,) non-negative int64 keys, through int32 when they fit (the same sorted
+    values; numpy's sort of 4-byte keys is ~2x cheaper), returned as int64."""
+    if len(key) and 0 <= key.min() and key.max() < np.iinfo(np.int32).max:
+        return np.sort(key.astype(np.int32)).astype(np.int64)
+    return np.sort(key)
+
+
 def contested_object_losers(sel: FrameSelection, boxes: Sequence[LabelBox], cfg: LabellingConfig) -> np.ndarray | None:
     """Entries to drop under ``overlap_rule="nearest_core"``: (E,) bool, True for the object
     entries of a surfel that another box selects too and wins; None when nothing is contested.
@@ -434,7 +456,13 @@ def contested_object_losers(sel: FrameSelection, boxes: Sequence[LabelBox], cfg:
     if not len(oi):
         return None
     key = sel.rows[oi] * n + sel.box[oi]
-    uk, first = np.unique(key, return_index=True)  # one (surfel, box) pair each, first pixel of it
+    # Cheap test first (one value sort, through int32 when the keys fit): does any surfel have
+    # object entries of two different boxes? Keys of one surfel are adjacent once sorted.
+    sk = _sort_keys(key)
+    sr = sk // n
+    if not ((sr[1:] == sr[:-1]) & (sk[1:] != sk[:-1])).any():
+        return None
+    uk, first = _unique_first(key)  # one (surfel, box) pair each, first pixel of it
     urow, ubox = uk // n, uk % n
     same = urow[1:] == urow[:-1]
     multi = np.r_[same, False] | np.r_[False, same]
@@ -523,7 +551,7 @@ def resolve_observations(sel: FrameSelection, boxes: Sequence[LabelBox], cfg: La
     rank[np.argsort(-(1.0 + 1.0 / area), kind="stable")] = np.arange(n)
     rank[n:] = n + np.arange(n)
     group = np.where(sel.is_object, sel.box, n + sel.box)
-    key = np.sort(sel.rows.astype(np.int64) * (2 * n) + rank[group])
+    key = _sort_keys(sel.rows.astype(np.int64) * (2 * n) + rank[group])
     row = key // (2 * n)
     first = np.r_[True, row[1:] != row[:-1]]
     # back from rank to group
@@ -531,7 +559,8 @@ def resolve_observations(sel: FrameSelection, boxes: Sequence[LabelBox], cfg: La
     group_of_rank[rank] = np.arange(2 * n)
     g = group_of_rank[key[first] % (2 * n)]
     g_label = np.array([b.class_id for b in boxes] + [BACKGROUND] * n, dtype=np.int64)
-    g_strength = np.array([float(np.clip(b.score, cfg.score_min, cfg.score_max)) for b in boxes]
+    # min / max on Python floats: np.clip's result (NaN included) without its per-box call cost
+    g_strength = np.array([float(min(max(float(b.score), cfg.score_min), cfg.score_max)) for b in boxes]
                           + [cfg.background_evidence] * n, dtype=np.float32)
     g_tid = np.array([b.target_id for b in boxes] + [0] * n, dtype=np.int64)
     return row[first], g_label[g], g_strength[g], g_tid[g]

@@ -69,6 +69,22 @@ class PlaneFit:
         return out
 
 
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row cross products of (M, 3) arrays, bit-identical to ``np.cross(a, b)`` (the same products
+    and differences: a1 b2 - a2 b1, a2 b0 - a0 b2, a0 b1 - a1 b0) without its per-call overhead
+    (~25 us for a few dozen rows, called per box)."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
+
+
+def _norm3(d: np.ndarray) -> np.ndarray:
+    """Row norms of (M, 3), bit-identical to ``np.linalg.norm(d, axis=1)`` (sqrt((x*x + y*y) +
+    z*z), numpy's order for a length-3 axis) without the slow reduction over a length-3 axis."""
+    x, y, z = d[:, 0], d[:, 1], d[:, 2]
+    return np.sqrt((x * x + y * y) + z * z)
+
+
 def border_sides(pixel_uv: np.ndarray, box_xyxy, cfg: RansacConfig) -> np.ndarray:
     """Border side of each point's pixel: 0 left, 1 right, 2 top, 3 bottom, -1 not in the band.
 
@@ -197,13 +213,15 @@ def fit_planes_border_seeded(points: np.ndarray, pixel_uv: np.ndarray, counts: n
     size_a = np.concatenate(size)
     pick = (np.concatenate(draws) * size_a[:, None]).astype(np.int64)
     idx = grouped[np.concatenate(first)[:, None] + pick]  # (B' * H, 3) point rows
-    p0, p1, p2 = points[idx[:, 0]], points[idx[:, 1]], points[idx[:, 2]]
-    normals = np.cross(p1 - p0, p2 - p0)
-    norm = np.linalg.norm(normals, axis=1)
+    # np.take / np.compress along axis 0 for 2-D rows throughout: the same rows, several times
+    # cheaper than fancy / boolean indexing of a 2-D array.
+    p0, p1, p2 = (np.take(points, idx[:, i], axis=0) for i in range(3))
+    normals = _cross3(p1 - p0, p2 - p0)
+    norm = _norm3(normals)
     # Reject (near-)collinear or repeated samples: their normal is numerically meaningless.
     ok = norm > 1e-9
-    normals = normals[ok] / norm[ok, None]
-    d_all = -np.einsum("hj,hj->h", normals, p0[ok])
+    normals = np.compress(ok, normals, axis=0) / norm[ok, None]
+    d_all = -np.einsum("hj,hj->h", normals, np.compress(ok, p0, axis=0))
     n_ok = np.add.reduceat(ok, np.arange(0, len(ok), h)) if len(ok) else np.zeros(0, np.int64)
     ok_start = np.cumsum(n_ok) - n_ok
     thr = cfg.distance_threshold_m
@@ -219,18 +237,20 @@ def fit_planes_border_seeded(points: np.ndarray, pixel_uv: np.ndarray, counts: n
         if cfg.score_on_border:
             # Support among the border points first (the background that surrounds the object),
             # total support breaks ties: a big object face inside the box cannot outvote the border.
-            score = near[sides[sl] >= 0].sum(axis=0) * (n + 1) + score
+            score = np.compress(sides[sl] >= 0, near, axis=0).sum(axis=0) * (n + 1) + score
         best = int(np.argmax(score))
         normal, offset = nrm[best], float(d[best])
         inliers = np.abs(pts @ normal + offset) <= thr
-        if cfg.refine and inliers.sum() >= 3:
-            normal, offset = fit_plane_least_squares(pts[inliers])
+        # np.count_nonzero for the inlier counts here and below: the same integer as .sum() of a
+        # bool array, without the ~4 us of a ufunc reduction (a few dozen counts per frame).
+        if cfg.refine and np.count_nonzero(inliers) >= 3:
+            normal, offset = fit_plane_least_squares(np.compress(inliers, pts, axis=0))
             refined = np.abs(pts @ normal + offset) <= thr
-            if refined.sum() >= inliers.sum():  # keep the refit only when it does not lose support
+            if np.count_nonzero(refined) >= np.count_nonzero(inliers):  # keep the refit only when it does not lose support
                 inliers = refined
             else:
                 normal, offset = nrm[best], float(d[best])
-        if inliers.sum() >= cfg.min_inlier_fraction * n:
+        if np.count_nonzero(inliers) >= cfg.min_inlier_fraction * n:
             band = max(cfg.border_band_min_px, cfg.border_band_fraction * float(min(boxes[b, 2] - boxes[b, 0], boxes[b, 3] - boxes[b, 1])))
             extra = (_extra_planes(pts, pixel_uv[sl], inliers, outer[sl], extra_draws[b], band, cfg)
                      if cfg.extra_planes > 0 else [])
@@ -245,10 +265,10 @@ def _refit(pts: np.ndarray, normal: np.ndarray, offset: float, inliers: np.ndarr
            cfg: RansacConfig) -> tuple[np.ndarray, float, np.ndarray]:
     """Least-squares refit of a plane on its inliers among ``free`` points, kept only when it does
     not lose support there (as for the first plane)."""
-    if cfg.refine and inliers.sum() >= 3:
-        n2, d2 = fit_plane_least_squares(pts[inliers])
+    if cfg.refine and np.count_nonzero(inliers) >= 3:
+        n2, d2 = fit_plane_least_squares(np.compress(inliers, pts, axis=0))
         refined = (np.abs(pts @ n2 + d2) <= cfg.distance_threshold_m) & free
-        if refined.sum() >= inliers.sum():
+        if np.count_nonzero(refined) >= np.count_nonzero(inliers):
             return n2, d2, refined
     return normal, offset, inliers
 
@@ -262,7 +282,8 @@ def _connected_to_ring(inliers: np.ndarray, outer: np.ndarray, uv: np.ndarray, r
     inl = np.flatnonzero(inliers)
     if not len(inl):
         return inliers
-    pairs = cKDTree(uv[inl]).query_pairs(radius_px, p=np.inf, output_type="ndarray")
+    # Unbalanced, uncompacted tree: cheaper to build for a few hundred points, the same pair set.
+    pairs = cKDTree(np.take(uv, inl, axis=0), balanced_tree=False, compact_nodes=False).query_pairs(radius_px, p=np.inf, output_type="ndarray")
     # Connected components by min-label propagation with pointer jumping (a few passes over a few
     # hundred pairs: cheaper here than building a scipy sparse graph).
     m = len(inl)
@@ -299,7 +320,7 @@ def _extra_planes(pts: np.ndarray, uv: np.ndarray, taken: np.ndarray, outer: np.
     not. ``draws`` (rounds, H, 3) uniform [0, 1) numbers drawn by the caller (the same count for
     every box, whatever the outcome, so that batched and per-box calls stay identical)."""
     out = []
-    n_ring = int(outer.sum())
+    n_ring = int(np.count_nonzero(outer))
     if n_ring < 3:
         return out
     thr = cfg.distance_threshold_m
@@ -309,28 +330,29 @@ def _extra_planes(pts: np.ndarray, uv: np.ndarray, taken: np.ndarray, outer: np.
         m = len(ring)
         if m < 3 or m < cfg.extra_plane_min_ring_fraction * n_ring:
             break
-        q = uv[ring]
+        q = np.take(uv, ring, axis=0)
         u = draws[r]
         seed = np.minimum((u[:, 0] * m).astype(np.int64), m - 1)
-        qs = q[seed]
+        qs = np.take(q, seed, axis=0)
         close = (np.abs(qs[:, None, 0] - q[None, :, 0]) <= window_px) & (np.abs(qs[:, None, 1] - q[None, :, 1]) <= window_px)
         cnt = close.sum(axis=1)  # >= 1: the seed itself
         nb = np.nonzero(close)[1]  # the ring neighbours of each seed, seed after seed
         nb_start = np.cumsum(cnt) - cnt
         pick = nb_start[:, None] + np.minimum((u[:, 1:] * cnt[:, None]).astype(np.int64), cnt[:, None] - 1)
         tri = ring[np.concatenate([seed[:, None], nb[pick]], axis=1)]
-        p0, p1, p2 = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
-        nrm = np.cross(p1 - p0, p2 - p0)
-        norm = np.linalg.norm(nrm, axis=1)
+        p0, p1, p2 = (np.take(pts, tri[:, i], axis=0) for i in range(3))
+        nrm = _cross3(p1 - p0, p2 - p0)
+        norm = _norm3(nrm)
         # Three pixels (nearly) on one image line span a plane through the camera centre, which
         # holds every point of that pixel line whatever its depth: such samples are skipped.
-        e1, e2 = uv[tri[:, 1]] - uv[tri[:, 0]], uv[tri[:, 2]] - uv[tri[:, 0]]
+        uv0 = np.take(uv, tri[:, 0], axis=0)
+        e1, e2 = np.take(uv, tri[:, 1], axis=0) - uv0, np.take(uv, tri[:, 2], axis=0) - uv0
         area2 = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])  # twice the pixel triangle area
         ok = (norm > 1e-9) & (area2 >= cfg.extra_min_pixel_area_fraction * window_px ** 2)
         if not ok.any():
             break
-        nrm = nrm[ok] / norm[ok, None]
-        d = -np.einsum("hj,hj->h", nrm, p0[ok])
+        nrm = np.compress(ok, nrm, axis=0) / norm[ok, None]
+        d = -np.einsum("hj,hj->h", nrm, np.compress(ok, p0, axis=0))
         dist = np.abs(pts @ nrm.T + d)
         near = (dist <= thr) & free[:, None]
         score = near[ring].sum(axis=0) * (len(pts) + 1) + near.sum(axis=0)
@@ -339,10 +361,10 @@ def _extra_planes(pts: np.ndarray, uv: np.ndarray, taken: np.ndarray, outer: np.
         inliers = near[:, best]
         normal, offset, inliers = _refit(pts, normal, offset, inliers, free, cfg)
         need = cfg.extra_plane_min_ring_fraction * n_ring
-        if (inliers & outer).sum() < need:  # (cheap test first: the connected part is no larger)
+        if np.count_nonzero(inliers & outer) < need:  # (cheap test first: the connected part is no larger)
             break
         inliers = _connected_to_ring(inliers, outer, uv, window_px)
-        if (inliers & outer).sum() < need or inliers.sum() < 3:
+        if np.count_nonzero(inliers & outer) < need or np.count_nonzero(inliers) < 3:
             break
         out.append((normal, offset, inliers))
         taken = taken | inliers
