@@ -8,7 +8,11 @@ at a time, as the labeller did before its batching; fed to the same fusion, and 
 identical masks), and the GrabCut baseline (2D segmentation of the same boxes,
 ``objectfusion.baselines.grabcut``) on a textured rendering.
 
-    .venv/bin/python bench/bench_labelling.py [--frames 20] [--threads 1] [--geometry]
+``--width 320`` renders the same view at 320x240: the resolution the pipeline labels at for
+640x480 frames with the default ``slam.fusion.max_fuse_width=320`` (its renders for labelling and
+segmentation are at the map's own, fusion, resolution; the masks are upsampled afterwards).
+
+    .venv/bin/python bench/bench_labelling.py [--frames 20] [--threads 1] [--geometry] [--width 640|320]
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ from objectfusion.labelling.label_fusion import fuse_observations
 from objectfusion.labelling.segmentation import class_palette, segment_render
 from surfels.camera import Intrinsics
 
-K = Intrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
+K640 = Intrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
 
 
 def scene() -> list[AnalyticBox]:
@@ -52,7 +56,10 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0 = leave torch's default)")
     ap.add_argument("--geometry", action="store_true",
                     help="also compute per-target geometry every frame (this view's and the whole map's)")
+    ap.add_argument("--width", type=int, default=640, choices=(640, 320),
+                    help="render width: 640 (640x480) or 320 (320x240, what the pipeline labels at by default)")
     args = ap.parse_args()
+    K = K640 if args.width == 640 else K640.scaled(0.5)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     objects = scene()
