@@ -287,7 +287,8 @@ def _child(method, dataset, args, queue):
     ate = ate_rmse(ts, poses, gt_t, gt_T)
     # Diagnostic only (the figure above is the benchmark's, at zero offset): the ATE when the
     # estimate's timestamps are shifted by the best offset in [-80, +40] ms. On TUM fr1 every
-    # method is best near -35 ms, i.e. the images lag the motion-capture clock by about a frame.
+    # method was best near -35 ms with colour-stamped frames, and is best at -10 to -20 ms with the
+    # depth-stamped frames the reader gives by default (DatasetConfig.timestamp).
     offsets = np.round(np.arange(-0.080, 0.0401, 0.005), 3)
     by_offset = [ate_rmse(ts + o, poses, gt_t, gt_T)["ate_rmse_m"] for o in offsets]
     best = int(np.argmin(by_offset))

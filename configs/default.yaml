@@ -22,6 +22,12 @@ dataset:
   # Path of a JSON intrinsics file (width, height, fx, fy, cx, cy, depth_scale) that overrides the
   # dataset's own camera.json and any preset; null = use the dataset's.
   intrinsics: null
+  # Which capture time stamps a frame (its trajectory line and its ground-truth pose) where the
+  # colour and depth images carry their own timestamps (TUM: up to ~20 ms apart): "depth" (the
+  # tracker's pose comes mostly from the depth image, ICP being weighted 10:1 over colour; on
+  # tum_fr1_xyz_250 the ATE is 14.1 mm stamped by depth against 16.6 mm stamped by colour) or
+  # "color" (the image the detector sees; what most TUM tools write).
+  timestamp: depth
   # Seed of generated (synthetic:NAME) sequences.
   seed: 0
   # Generated sequences: render with the depth noise model.

@@ -42,15 +42,32 @@ def test_tum_rgb_first_associations(tmp_path):
 
 def test_tum_without_associations_pairs_by_nearest_time(tmp_path):
     write_tum(FRAMES, INTR, tmp_path / "seq", associations=None, depth_time_offset=0.012)
-    ds = open_dataset(tmp_path / "seq")
+    ds = open_dataset(tmp_path / "seq", DatasetConfig(timestamp="color"))
     _assert_same(ds, FRAMES, 1 / 5000)
+
+
+@pytest.mark.parametrize("associations", ["rgb_first", "depth_first", None])
+def test_tum_frames_are_stamped_by_depth_by_default(tmp_path, associations):
+    # Depth 12 ms after colour: the frame's timestamp is the depth image's, and its ground-truth
+    # pose is the trajectory interpolated there (frames i and i+1 are 1/30 s apart).
+    write_tum(FRAMES, INTR, tmp_path / "seq", associations=associations, depth_time_offset=0.012)
+    ds = open_dataset(tmp_path / "seq")
+    np.testing.assert_allclose(ds.timestamps, [f.timestamp + 0.012 for f in FRAMES], atol=1e-6)
+    by_color = open_dataset(tmp_path / "seq", DatasetConfig(timestamp="color"))
+    np.testing.assert_allclose(by_color.timestamps, [f.timestamp for f in FRAMES], atol=1e-6)
+    t0, t1 = FRAMES[2].timestamp, FRAMES[3].timestamp
+    w = 0.012 / (t1 - t0)
+    expected_t = (1 - w) * FRAMES[2].gt_pose[:3, 3] + w * FRAMES[3].gt_pose[:3, 3]
+    np.testing.assert_allclose(ds[2].gt_pose[:3, 3], expected_t, atol=1e-6)
+    with pytest.raises(ValueError, match="dataset.timestamp"):
+        DatasetConfig(timestamp="rgb")
 
 
 def test_tum_pairs_beyond_20ms_are_not_associated(tmp_path):
     # Depth 25 ms late: each depth image is 8 ms before the NEXT colour image, so colour i+1 pairs
     # with depth i and the first colour image has no partner.
     write_tum(FRAMES, INTR, tmp_path / "seq", associations=None, depth_time_offset=0.025)
-    ds = open_dataset(tmp_path / "seq")
+    ds = open_dataset(tmp_path / "seq", DatasetConfig(timestamp="color"))
     assert len(ds) == len(FRAMES) - 1
     assert ds.timestamps[0] == pytest.approx(FRAMES[1].timestamp, abs=1e-6)
     far = [f for f in FRAMES]

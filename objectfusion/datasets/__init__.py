@@ -128,7 +128,7 @@ def open_dataset(spec: str | Path, config: DatasetConfig | None = None) -> Datas
     layout = detect_layout(path)
     camera = _camera_for(path, layout, config)
     if layout in ("tum", "icl"):
-        sources = list_tum_frames(path)
+        sources = list_tum_frames(path, config.timestamp)
         invalid = None
     elif layout == "7scenes":
         sources = list_sevenscenes_frames(path)

@@ -8,7 +8,9 @@ optional ``groundtruth.txt`` (TUM trajectory), 16-bit depth PNGs scaled by 5000 
   the column position.
 - Without associations.txt, colour and depth are paired by nearest timestamp within 20 ms, each
   depth image used at most once (the rule of the benchmark's associate.py).
-- Ground truth: the pose at a frame's (colour) timestamp is interpolated between the bracketing
+- A frame's timestamp is its depth image's or its colour image's (``DatasetConfig.timestamp``;
+  depth by default).
+- Ground truth: the pose at a frame's timestamp is interpolated between the bracketing
   samples (translation linearly, rotation by slerp) when both lie within ``max_gap`` seconds of
   each other, else the nearest sample within 20 ms is taken, else the frame has none. ICL-NUIM's
   ground-truth timestamps are frame indices, which its association timestamps match.
@@ -142,8 +144,13 @@ def poses_at(stamps: np.ndarray, gt_t: np.ndarray, gt_T: np.ndarray, max_gap: fl
     return out
 
 
-def list_tum_frames(folder: Path) -> list[FrameSource]:
-    """All frames of a TUM-layout folder, in time order, with ground truth where available."""
+def list_tum_frames(folder: Path, stamp: str = "depth") -> list[FrameSource]:
+    """All frames of a TUM-layout folder, in time order, with ground truth where available.
+
+    stamp: "depth" or "color", which image's timestamp is the frame's (see DatasetConfig.timestamp).
+    """
+    if stamp not in ("depth", "color"):
+        raise ValueError(f"list_tum_frames: stamp must be 'depth' or 'color', got {stamp!r}")
     assoc = folder / "associations.txt"
     if assoc.is_file():
         rows = read_associations(assoc)
@@ -156,8 +163,9 @@ def list_tum_frames(folder: Path) -> list[FrameSource]:
                 f"{folder}: no colour/depth pairs within {MAX_ASSOCIATION_DT * 1000:.0f} ms between rgb.txt and depth.txt"
             )
         rows = [(t_rgb[i], rgb[i], t_dep[j], dep[j]) for i, j in pairs]
-    rows.sort(key=lambda r: r[0])
-    stamps = np.array([r[0] for r in rows])
+    col = 2 if stamp == "depth" else 0
+    rows.sort(key=lambda r: r[col])
+    stamps = np.array([r[col] for r in rows])
     gt_path = folder / "groundtruth.txt"
     if gt_path.is_file():
         try:
@@ -168,7 +176,7 @@ def list_tum_frames(folder: Path) -> list[FrameSource]:
     else:
         poses = [None] * len(rows)
     return [
-        FrameSource(timestamp=float(r[0]), color_path=folder / r[1], depth_path=folder / r[3], gt_pose=p)
+        FrameSource(timestamp=float(r[col]), color_path=folder / r[1], depth_path=folder / r[3], gt_pose=p)
         for r, p in zip(rows, poses)
     ]
 
