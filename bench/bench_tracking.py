@@ -22,7 +22,6 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 
@@ -36,32 +35,14 @@ DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "tum_fr
 
 
 def read_tum_folder(folder: Path, max_frames: int | None = None) -> tuple[list[RGBDFrame], Intrinsics, tuple]:
-    """Frames (associations.txt, rgb first; depth PNG / depth_scale), intrinsics (camera.json) and
-    the ground truth (stamps, poses) of a TUM RGB-D folder."""
-    cam = json.loads((folder / "camera.json").read_text())
-    K = Intrinsics(int(cam["width"]), int(cam["height"]), cam["fx"], cam["fy"], cam["cx"], cam["cy"])
-    scale = float(cam.get("depth_scale", 5000.0))
-    frames = []
-    for line in (folder / "associations.txt").read_text().splitlines():
-        f = line.split()
-        if not f or line.startswith("#"):
-            continue
-        if max_frames is not None and len(frames) >= max_frames:
-            break
-        bgr = cv2.imread(str(folder / f[1]), cv2.IMREAD_COLOR)
-        raw = cv2.imread(str(folder / f[3]), cv2.IMREAD_UNCHANGED)
-        if bgr is None or raw is None:
-            raise FileNotFoundError(f"{folder}: cannot read {f[1]} or {f[3]}")
-        frames.append(
-            RGBDFrame(
-                color=cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB),
-                depth=(raw.astype(np.float32) / scale),
-                timestamp=float(f[0]),
-                index=len(frames),
-            )
-        )
+    """Frames, intrinsics and the ground truth (stamps, poses) of a TUM RGB-D folder, read by the
+    project's own reader (``objectfusion.datasets``: frames stamped by their depth image)."""
+    from objectfusion.datasets import DatasetConfig, open_dataset
+
+    ds = open_dataset(folder, DatasetConfig(max_frames=max_frames))
+    frames = [ds[i] for i in range(len(ds))]
     gt = read_tum_trajectory(folder / "groundtruth.txt")
-    return frames, K, gt
+    return frames, ds.intrinsics, gt
 
 
 def first_gt_pose(frames: list[RGBDFrame], gt: tuple) -> np.ndarray:
@@ -97,7 +78,10 @@ def main() -> None:
         "tracker_icp_rgb_L1_w3": ("tracker", replace(half, icp_weight=3.0)),
         "tracker_icp_rgb_L1_w30": ("tracker", replace(half, icp_weight=30.0)),
         # Frame-to-model: the same tracker inside SurfelSLAM (model = the fused surfel map rendered
-        # at the previous pose); ms/frame here is the tracking time only.
+        # at the previous pose); ms/frame here is the tracking time only. f2m_icp / f2m_icp_rgb
+        # use the tracker's defaults (what SurfelSLAM runs), the others the schedules above.
+        "f2m_icp": ("slam", TrackingConfig(use_rgb=False)),
+        "f2m_icp_rgb": ("slam", TrackingConfig()),
         "f2m_icp_L1": ("slam", replace(half, use_rgb=False)),
         "f2m_icp_rgb_L1": ("slam", half),
         "f2m_icp_rgb_L1_w1": ("slam", replace(half, icp_weight=1.0)),
@@ -134,7 +118,7 @@ def main() -> None:
         ratio = f"{ref['ms_per_frame'] / r['ms_per_frame']:.2f}x" if ref else "n/a"
         ate_ratio = f"{r['ate_rmse_m'] / ref['ate_rmse_m']:.2f}" if ref else "n/a"
         print(f"{name:22s} ATE {r['ate_rmse_m']:.4f} m (x{ate_ratio} of o3d p2p)  {r['ms_per_frame']:6.1f} ms/frame  speed {ratio}")
-    for a, b in (("tracker_icp_L0", "tracker_icp_rgb_L0"), ("tracker_icp_L1", "tracker_icp_rgb_L1"),
+    for a, b in (("tracker_icp_L0", "tracker_icp_rgb_L0"), ("tracker_icp_L1", "tracker_icp_rgb_L1"), ("f2m_icp", "f2m_icp_rgb"),
                  ("f2m_icp_L1", "f2m_icp_rgb_L1"), ("f2m_icp_L0", "f2m_icp_rgb_L0")):
         if a in results and b in results:
             print(f"# colour ablation {b} / {a}: ATE ratio {results[b]['ate_rmse_m'] / results[a]['ate_rmse_m']:.2f} "
