@@ -16,7 +16,7 @@ Follows ElasticFusion (Whelan et al. 2016, §3): for each pixel with valid depth
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -70,6 +70,15 @@ def fusion_levels(width: int, max_width: int) -> int:
     while max_width > 0 and (width >> levels) > max_width:
         levels += 1
     return levels
+
+
+def fusion_intrinsics(intrinsics: Intrinsics, levels: int) -> Intrinsics:
+    """The camera of a frame halved ``levels`` times by :func:`downsample_frame`: focal lengths and
+    principal point by :meth:`Intrinsics.scaled`, and the size of the arrays it returns (each
+    halving drops an odd last row or column, so the size is floored, never rounded up)."""
+    if levels <= 0:
+        return intrinsics
+    return replace(intrinsics.scaled(0.5**levels), width=intrinsics.width >> levels, height=intrinsics.height >> levels)
 
 
 def downsample_frame(depth: np.ndarray, color: np.ndarray, levels: int, max_rel_jump: float = 0.03) -> tuple[np.ndarray, np.ndarray]:

@@ -28,7 +28,7 @@ from surfels.camera import Intrinsics, RGBDFrame
 from surfels.config import SLAMConfig
 from surfels.fusion import SurfelFusion, clean_map
 from surfels.map import SurfelMap
-from surfels.preprocess import MeasurementBuilder, downsample_frame, fusion_levels
+from surfels.preprocess import MeasurementBuilder, downsample_frame, fusion_intrinsics, fusion_levels
 from surfels.pyramid import level_intrinsics
 from surfels.records import MapRender
 from surfels.render import render_map
@@ -71,7 +71,7 @@ class SurfelSLAM:
         self.device = dev
         self.map = SurfelMap(config.map.initial_capacity, dev, config.map.growth_factor)
         self._fuse_levels = fusion_levels(intrinsics.width, config.fusion.max_fuse_width)
-        self.fuse_intrinsics = intrinsics.scaled(0.5**self._fuse_levels) if self._fuse_levels else intrinsics
+        self.fuse_intrinsics = fusion_intrinsics(intrinsics, self._fuse_levels)
         self._measure = MeasurementBuilder(self.fuse_intrinsics, config.fusion, dev)
         self._fusion = SurfelFusion(self.fuse_intrinsics, config.fusion, config.map, dev)
         self._tracker = None

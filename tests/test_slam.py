@@ -127,3 +127,21 @@ def test_tracking_60_frames_end_to_end():
     A = np.asarray(res["alignment"])
     p = slam.map.position.double().numpy() @ A[:3, :3].T + A[:3, 3]
     assert np.median(wall_distance(p)) < 0.005
+
+
+def test_odd_frame_size_fuses_at_the_size_downsampling_gives():
+    # 643x481 is halved twice (to <= 320 wide) by dropping the odd last column / row each time:
+    # the fusion camera must describe the 160x120 arrays that come out, not round(643 / 4) = 161.
+    from surfels.preprocess import downsample_frame, fusion_intrinsics
+
+    K = Intrinsics(643, 481, 500.0, 500.0, 321.0, 240.0)
+    d = np.full((481, 643), 1.5, np.float32)
+    c = np.zeros((481, 643, 3), np.uint8)
+    d_f, c_f = downsample_frame(d, c, 2)
+    assert d_f.shape == c_f.shape[:2] == (120, 160)
+    K_f = fusion_intrinsics(K, 2)
+    assert (K_f.width, K_f.height) == (160, 120)
+    assert K_f.fx == 125.0 and K_f.cx == (321.0 + 0.5) * 0.25 - 0.5
+    slam = SurfelSLAM(SLAMConfig(pose_source="ground_truth"), K)
+    res = slam.step(RGBDFrame(color=c, depth=d, timestamp=0.0, index=0, gt_pose=np.eye(4)))
+    assert res.tracking_ok and slam.fuse_intrinsics == K_f and len(slam.map) > 0
