@@ -34,7 +34,7 @@ from surfels.camera import Intrinsics
 from surfels.config import FusionConfig, MapConfig
 from surfels.kernels import rigid_planes, window_argmin
 from surfels.map import SurfelMap
-from surfels.preprocess import Measurement
+from surfels.preprocess import Measurement, unit_ray_planes
 from surfels.render import render_index
 
 _FAR = 1.0e6  # metres: the camera-frame centre of "no surfel" (fails every depth test)
@@ -62,12 +62,7 @@ class SurfelFusion:
         self._ov = ov.reshape(-1)
         self._cos_normal = math.cos(math.radians(fusion.assoc_normal_angle_deg))
         # Unit viewing ray of every pixel, 3 x H*W planes (the measurement rays of association).
-        ray = torch.stack([
-            ((torch.arange(w, dtype=torch.float32, device=self.device) - intrinsics.cx) / intrinsics.fx).expand(h, w),
-            ((torch.arange(h, dtype=torch.float32, device=self.device) - intrinsics.cy) / intrinsics.fy)[:, None].expand(h, w),
-            torch.ones((h, w), dtype=torch.float32, device=self.device),
-        ]).reshape(3, -1)
-        self._ray_unit = ray / ray.norm(dim=0, keepdim=True)
+        self._ray_unit = unit_ray_planes(intrinsics, self.device).reshape(3, -1)
 
     def _pixel_table(self, surfel_map: SurfelMap, index: torch.Tensor, R_wc: torch.Tensor, t_wc: torch.Tensor) -> torch.Tensor:
         """6 x (H*W + 1) float32: per index-map pixel the camera-frame centre (rows 0-2) and normal

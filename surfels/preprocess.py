@@ -104,6 +104,15 @@ def downsample_frame(depth: np.ndarray, color: np.ndarray, levels: int, max_rel_
     return d.numpy(), c
 
 
+def unit_ray_planes(intrinsics: Intrinsics, device: str | torch.device = "cpu") -> torch.Tensor:
+    """3 x H x W float32: the unit viewing ray (camera frame) through every pixel centre."""
+    h, w = intrinsics.height, intrinsics.width
+    x = ((torch.arange(w, dtype=torch.float32, device=device) - intrinsics.cx) / intrinsics.fx).expand(h, w)
+    y = ((torch.arange(h, dtype=torch.float32, device=device) - intrinsics.cy) / intrinsics.fy)[:, None].expand(h, w)
+    ray = torch.stack([x, y, torch.ones((h, w), dtype=torch.float32, device=device)])
+    return ray / ray.norm(dim=0, keepdim=True)
+
+
 class MeasurementBuilder:
     """Builds :class:`Measurement` s for one camera; per-pixel constants are computed once."""
 
@@ -117,9 +126,7 @@ class MeasurementBuilder:
         self.ray_x = ((u - intrinsics.cx) / intrinsics.fx)[None, :].expand(h, w)
         self.ray_y = ((v - intrinsics.cy) / intrinsics.fy)[:, None].expand(h, w)
         # Unit viewing ray per pixel, to measure the normal's angle to it.
-        ray = torch.stack([self.ray_x, self.ray_y, torch.ones(h, w, device=self.device)], dim=-1)
-        self.ray_unit = ray / ray.norm(dim=-1, keepdim=True)
-        self._ray_unit_planes = tuple(self.ray_unit[..., i].contiguous() for i in range(3))
+        self._ray_unit_planes = tuple(unit_ray_planes(intrinsics, self.device))
         half_diag = math.hypot(0.5 * w, 0.5 * h)
         du = u[None, :] - intrinsics.cx
         dv = v[:, None] - intrinsics.cy

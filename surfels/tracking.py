@@ -376,10 +376,10 @@ class FrameToModelTracker:
         vert = vertex_planes(model.depth.to(device=device, dtype=torch.float32), model.intrinsics).reshape(3, -1)
         nrm = R @ model.normal.to(device=device, dtype=torch.float32).reshape(-1, 3).T
         # Pixels with no surfel or a degenerate normal never associate.
-        valid = (model.index.to(device) >= 0).reshape(-1) & ((nrm * nrm).sum(0) > 0.25)
+        img_valid = model.index.to(device) >= 0
+        valid = img_valid.reshape(-1) & ((nrm * nrm).sum(0) > 0.25)
         vert, nrm, valid = vert.reshape(3, h, w), nrm.reshape(3, h, w), valid.reshape(h, w)
         img = intensity_from_rgb(model.color.to(device)) if cfg.use_rgb else None
-        img_valid = model.index.to(device) >= 0
         Ks = [None] * base + level_intrinsics(model.intrinsics, cfg.pyramid_levels - base)
         levels = [None] * base
         for lvl in range(base, cfg.pyramid_levels):
