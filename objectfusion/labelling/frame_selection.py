@@ -33,7 +33,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from objectfusion.labelling.config import LabellingConfig
-from objectfusion.labelling.plane_ransac import PlaneFit, fit_planes_border_seeded
+from objectfusion.labelling.plane_ransac import PlaneFit, fit_planes_border_seeded, row_norms
 
 
 @dataclass
@@ -47,7 +47,7 @@ class FrameSelection:
     planes:    per box the removed plane or None.
     pixel:     (E,) int64 flat pixel index (row * W + column) of each entry, or None.
     vertex:    the HxWx3 vertex map the entries were read from (world metres; a reference, not a
-               copy), or None: with ``pixel`` it gives each entry's 3D point (``points``).
+               copy), or None: with ``pixel`` it gives each entry's 3D point.
 
     Entries are ordered box by box, each box's in row-major pixel order (``box_rows`` gives the
     lists of the per-box ``select_box_surfels(..., unique=False)``).
@@ -59,13 +59,6 @@ class FrameSelection:
     planes: list[PlaneFit | None]
     pixel: np.ndarray | None = None
     vertex: np.ndarray | None = None
-
-    def points(self, mask: np.ndarray | None = None) -> np.ndarray | None:
-        """(E', 3) float world points of the entries (those of ``mask`` when given), or None."""
-        if self.pixel is None or self.vertex is None:
-            return None
-        pix = self.pixel if mask is None else self.pixel[mask]
-        return self.vertex.reshape(-1, 3)[pix]
 
     def box_rows(self, b: int) -> tuple[np.ndarray, np.ndarray]:
         """(object rows, background rows) of box ``b``, non-unique, in pixel order."""
@@ -148,13 +141,6 @@ def _blocks(counts: np.ndarray, widths: np.ndarray):
     return blk, local // widths[blk], local % widths[blk], start
 
 
-def _norm3(d: np.ndarray) -> np.ndarray:
-    """Row norms of (M, 3) differences, bit-identical to ``np.linalg.norm(d, axis=-1)``
-    (sqrt((x*x + y*y) + z*z)) without numpy's slow reduction over a length-3 axis."""
-    x, y, z = d[:, 0], d[:, 1], d[:, 2]
-    return np.sqrt((x * x + y * y) + z * z)
-
-
 def _first_max_per_block(values: np.ndarray, block: np.ndarray, n_blocks: int) -> np.ndarray:
     """Per block, the index of its first maximal value (values sorted by block, every block
     non-empty); np.argmax per block, vectorised."""
@@ -230,7 +216,7 @@ def select_frame_surfels(index: np.ndarray, vertex: np.ndarray, boxes_xyxy: Sequ
     right = right[ok[right] & ok[right + 1]]
     a = np.concatenate([down + gw[blk[down]], right + 1])
     pair0 = np.concatenate([down, right])
-    spacing = _norm3(np.take(g_ver, a, axis=0) - np.take(g_ver, pair0, axis=0))
+    spacing = row_norms(np.take(g_ver, a, axis=0) - np.take(g_ver, pair0, axis=0))
     sp_box = blk[pair0]
     radius = np.full(nb, float(cc.radius_m))
     if spacing.size:
@@ -262,7 +248,7 @@ def select_frame_surfels(index: np.ndarray, vertex: np.ndarray, boxes_xyxy: Sequ
         d_all = flat[li < gh[blk] - 1]
         e = np.concatenate([np.stack([num[r_all], num[r_all + 1]], 1), np.stack([num[d_all], num[d_all + gw[blk[d_all]]]], 1)])
         e = np.compress((e[:, 0] >= 0) & (e[:, 1] >= 0), e, axis=0)
-        edges = np.compress(_norm3(np.take(pts, e[:, 0], axis=0) - np.take(pts, e[:, 1], axis=0)) <= cc.grid_edge_max_m, e, axis=0)
+        edges = np.compress(row_norms(np.take(pts, e[:, 0], axis=0) - np.take(pts, e[:, 1], axis=0)) <= cc.grid_edge_max_m, e, axis=0)
 
     # --- border-seeded RANSAC (the generator's draws stay in box order) ------------------------
     inlier = np.zeros(len(sample), dtype=bool)
@@ -377,7 +363,7 @@ def select_frame_surfels(index: np.ndarray, vertex: np.ndarray, boxes_xyxy: Sequ
     cell, idx, ver = np.concatenate(cells), np.concatenate(idx), np.concatenate(ver)
     xb = np.repeat(np.arange(nb), ph * pw)
     valid = idx >= 0
-    close = g_valid[cell] & (_norm3(ver - np.take(g_ver, cell, axis=0)) <= cfg.inherit_radius_factor * radius[xb])
+    close = g_valid[cell] & (row_norms(ver - np.take(g_ver, cell, axis=0)) <= cfg.inherit_radius_factor * radius[xb])
     on_plane = np.zeros(len(idx), dtype=bool)
     x_start = np.concatenate([[0], np.cumsum(ph * pw)[:-1]])
     g_inl = np.zeros(len(blk), dtype=bool)

@@ -78,7 +78,7 @@ def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
 
 
-def _norm3(d: np.ndarray) -> np.ndarray:
+def row_norms(d: np.ndarray) -> np.ndarray:
     """Row norms of (M, 3), bit-identical to ``np.linalg.norm(d, axis=1)`` (sqrt((x*x + y*y) +
     z*z), numpy's order for a length-3 axis) without the slow reduction over a length-3 axis."""
     x, y, z = d[:, 0], d[:, 1], d[:, 2]
@@ -217,7 +217,7 @@ def fit_planes_border_seeded(points: np.ndarray, pixel_uv: np.ndarray, counts: n
     # cheaper than fancy / boolean indexing of a 2-D array.
     p0, p1, p2 = (np.take(points, idx[:, i], axis=0) for i in range(3))
     normals = _cross3(p1 - p0, p2 - p0)
-    norm = _norm3(normals)
+    norm = row_norms(normals)
     # Reject (near-)collinear or repeated samples: their normal is numerically meaningless.
     ok = norm > 1e-9
     normals = np.compress(ok, normals, axis=0) / norm[ok, None]
@@ -243,13 +243,7 @@ def fit_planes_border_seeded(points: np.ndarray, pixel_uv: np.ndarray, counts: n
         inliers = np.abs(pts @ normal + offset) <= thr
         # np.count_nonzero for the inlier counts here and below: the same integer as .sum() of a
         # bool array, without the ~4 us of a ufunc reduction (a few dozen counts per frame).
-        if cfg.refine and np.count_nonzero(inliers) >= 3:
-            normal, offset = fit_plane_least_squares(np.compress(inliers, pts, axis=0))
-            refined = np.abs(pts @ normal + offset) <= thr
-            if np.count_nonzero(refined) >= np.count_nonzero(inliers):  # keep the refit only when it does not lose support
-                inliers = refined
-            else:
-                normal, offset = nrm[best], float(d[best])
+        normal, offset, inliers = _refit(pts, normal, offset, inliers, np.ones(n, dtype=bool), cfg)
         if np.count_nonzero(inliers) >= cfg.min_inlier_fraction * n:
             band = max(cfg.border_band_min_px, cfg.border_band_fraction * float(min(boxes[b, 2] - boxes[b, 0], boxes[b, 3] - boxes[b, 1])))
             extra = (_extra_planes(pts, pixel_uv[sl], inliers, outer[sl], extra_draws[b], band, cfg)
@@ -264,7 +258,7 @@ def fit_planes_border_seeded(points: np.ndarray, pixel_uv: np.ndarray, counts: n
 def _refit(pts: np.ndarray, normal: np.ndarray, offset: float, inliers: np.ndarray, free: np.ndarray,
            cfg: RansacConfig) -> tuple[np.ndarray, float, np.ndarray]:
     """Least-squares refit of a plane on its inliers among ``free`` points, kept only when it does
-    not lose support there (as for the first plane)."""
+    not lose support there."""
     if cfg.refine and np.count_nonzero(inliers) >= 3:
         n2, d2 = fit_plane_least_squares(np.compress(inliers, pts, axis=0))
         refined = (np.abs(pts @ n2 + d2) <= cfg.distance_threshold_m) & free
@@ -342,7 +336,7 @@ def _extra_planes(pts: np.ndarray, uv: np.ndarray, taken: np.ndarray, outer: np.
         tri = ring[np.concatenate([seed[:, None], nb[pick]], axis=1)]
         p0, p1, p2 = (np.take(pts, tri[:, i], axis=0) for i in range(3))
         nrm = _cross3(p1 - p0, p2 - p0)
-        norm = _norm3(nrm)
+        norm = row_norms(nrm)
         # Three pixels (nearly) on one image line span a plane through the camera centre, which
         # holds every point of that pixel line whatever its depth: such samples are skipped.
         uv0 = np.take(uv, tri[:, 0], axis=0)
