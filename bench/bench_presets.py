@@ -45,7 +45,7 @@ from objectfusion.evaluation import evaluate_run
 from objectfusion.metrics.convergence import (
     DEFAULT_MIN_PIXELS, DEFAULT_THRESHOLD, InstanceOverlap, convergence, match_targets, object_ious,
 )
-from objectfusion.outputs import read_jsonl
+from objectfusion.run_folder.read import read_jsonl
 from objectfusion.run import run
 from objectfusion.synthetic import PRESETS, GroundTruthLabels, SyntheticSequence, write_sequence
 

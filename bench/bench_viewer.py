@@ -45,7 +45,7 @@ def free_port() -> int:
 
 def synthetic_map(n: int, seed: int = 0):
     from objectfusion.export.demo_scene import to_surfel_map
-    from objectfusion.run_folder import SurfelArrays
+    from objectfusion.run_folder.read import SurfelArrays
 
     rng = np.random.default_rng(seed)
     s = SurfelArrays(
@@ -133,7 +133,7 @@ def tum_cloud(folder: str, frames=(0, 50, 100, 150, 200)):
     import cv2
     import open3d as o3d
 
-    from objectfusion.run_folder import SurfelArrays
+    from objectfusion.run_folder.read import SurfelArrays
     from surfels.trajectory import read_tum_trajectory
 
     d = Path(folder)
@@ -197,7 +197,7 @@ def main() -> None:
 
     import viser
 
-    from objectfusion.run_folder import SurfelArrays
+    from objectfusion.run_folder.read import SurfelArrays
     from objectfusion.viewer.colors import COLOR_MODES, surfel_colors
     from objectfusion.viewer.config import ViewerConfig
     from objectfusion.viewer.layers import MapCloud, display_subset

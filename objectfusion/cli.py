@@ -12,9 +12,9 @@ import logging
 import sys
 from pathlib import Path
 
-from objectfusion.configuration import ConfigError
+from objectfusion.config.yaml_io import ConfigError
 from objectfusion.datasets import DatasetConfig, DatasetError, open_dataset
-from objectfusion.run_folder import RunFolderError
+from objectfusion.run_folder.read import RunFolderError
 
 
 def _cmd_synth(args: argparse.Namespace) -> int:

@@ -34,7 +34,7 @@ from objectfusion.baselines.grabcut import grabcut_segment
 from objectfusion.datasets import DatasetConfig, DatasetError, open_dataset
 from objectfusion.metrics.detection import detection_scores
 from objectfusion.metrics.segmentation import ConfusionMatrix, segmentation_metrics
-from objectfusion.outputs import read_jsonl
+from objectfusion.run_folder.read import read_jsonl
 from detection.types import Detection
 from detection.vocabulary import COCO80
 

@@ -9,10 +9,10 @@ from typing import Literal, Optional
 import pytest
 import yaml
 
-from objectfusion import configuration
+from objectfusion.config import yaml_io
 from objectfusion.config import RunConfig, load_run_config
-from objectfusion.config_doc import default_yaml, undocumented_fields
-from objectfusion.configuration import ConfigError
+from objectfusion.config.default_yaml import default_yaml, undocumented_fields
+from objectfusion.config.yaml_io import ConfigError
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -33,7 +33,7 @@ class Outer:
 
 
 def test_override_sets_nested_value_and_keeps_other_defaults():
-    cfg = configuration.load(Outer, overrides=["inner.weight=10", "path=/x"])
+    cfg = yaml_io.load(Outer, overrides=["inner.weight=10", "path=/x"])
     assert cfg.inner.weight == 10.0 and isinstance(cfg.inner.weight, float)
     assert cfg.inner.mode == "a" and cfg.count == 3 and cfg.path == "/x"
 
@@ -41,7 +41,7 @@ def test_override_sets_nested_value_and_keeps_other_defaults():
 def test_yaml_file_then_overrides(tmp_path):
     f = tmp_path / "c.yaml"
     f.write_text("inner:\n  mode: b\n  names: [chair, tv]\ncount: 5\n")
-    cfg = configuration.load(Outer, [f], ["count=7"])
+    cfg = yaml_io.load(Outer, [f], ["count=7"])
     assert cfg.inner.mode == "b" and cfg.inner.names == ["chair", "tv"] and cfg.count == 7
 
 
@@ -59,24 +59,24 @@ def test_yaml_file_then_overrides(tmp_path):
 )
 def test_bad_overrides_name_key_and_expected_type(override, message):
     with pytest.raises(ConfigError, match=message):
-        configuration.load(Outer, overrides=[override])
+        yaml_io.load(Outer, overrides=[override])
 
 
 def test_yaml_errors_name_the_file(tmp_path):
     f = tmp_path / "bad.yaml"
     f.write_text("count: 2\ninner: [1, 2\n")
     with pytest.raises(ConfigError, match=r"bad.yaml:\d+: invalid YAML"):
-        configuration.load(Outer, [f])
+        yaml_io.load(Outer, [f])
     g = tmp_path / "typo.yaml"
     g.write_text("cuont: 2\n")
     with pytest.raises(ConfigError, match=r"typo.yaml: unknown key cuont"):
-        configuration.load(Outer, [g])
+        yaml_io.load(Outer, [g])
 
 
 def test_dump_round_trip():
-    cfg = configuration.load(Outer, overrides=["inner.names=[a, b]", "flag=true"])
-    again = configuration.load(Outer, overrides=[])
-    again = configuration.merge(again, yaml.safe_load(configuration.dump_yaml(cfg)))
+    cfg = yaml_io.load(Outer, overrides=["inner.names=[a, b]", "flag=true"])
+    again = yaml_io.load(Outer, overrides=[])
+    again = yaml_io.merge(again, yaml.safe_load(yaml_io.dump_yaml(cfg)))
     assert again == cfg
 
 
@@ -88,7 +88,7 @@ def test_run_config_rejects_unknown_section():
 def test_every_parameter_is_documented_and_default_yaml_is_current():
     assert undocumented_fields(RunConfig) == []
     assert (REPO / "configs" / "default.yaml").read_text() == default_yaml(RunConfig()), (
-        "configs/default.yaml is stale: run `python -m objectfusion.config_doc > configs/default.yaml`"
+        "configs/default.yaml is stale: run `python -m objectfusion.config.default_yaml > configs/default.yaml`"
     )
 
 

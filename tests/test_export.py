@@ -20,7 +20,7 @@ from objectfusion.export.demo_scene import DEMO_BOXES, demo_surfels, write_demo_
 from objectfusion.export.labelled_mesh import face_majority, objects_from_labels, submesh
 from objectfusion.export.meshing import SurfelMesh
 from objectfusion.export.writers import surfel_ply_bytes
-from objectfusion.run_folder import RunFolder, RunFolderError, SurfelArrays
+from objectfusion.run_folder.read import RunFolder, RunFolderError, SurfelArrays
 
 SPACING = 0.03  # m between demo surfels: small map, fast Poisson
 

@@ -11,7 +11,7 @@ import pytest
 from objectfusion.config import load_run_config
 from objectfusion.datasets import DatasetError
 from objectfusion.evaluation import evaluate_run
-from objectfusion.outputs import read_jsonl
+from objectfusion.run_folder.read import read_jsonl
 from objectfusion.run import run
 from objectfusion.synthetic import SyntheticSequence, write_sequence
 from surfels.map_io import load_map

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from objectfusion.export.demo_scene import demo_surfels, to_surfel_map, write_demo_run
-from objectfusion.run_folder import FusedDetection, SurfelArrays
+from objectfusion.run_folder.read import FusedDetection, SurfelArrays
 from objectfusion.viewer import LiveView, RunViewer, ViewerConfig
 from objectfusion.viewer.app import build_timeline
 from objectfusion.viewer.colors import class_colors, confidence_colors, instance_colors, surfel_colors
@@ -114,7 +114,7 @@ def test_live_view_refreshes_at_most_every_interval():
 
 
 def test_timeline_pairs_poses_with_detection_frames(run_dir):
-    from objectfusion.run_folder import RunFolder
+    from objectfusion.run_folder.read import RunFolder
 
     run = RunFolder(run_dir)
     stamps, poses = run.trajectory()

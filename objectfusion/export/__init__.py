@@ -26,7 +26,7 @@ from objectfusion.export.labelled_mesh import (LabelledMesh, MeshPart, label_mes
                                                split_parts, transfer_labels)
 from objectfusion.export.meshing import MeshingError, SurfelMesh, mesh_surfels
 from objectfusion.export.writers import write_glb_scene, write_mesh, write_objects_json, write_surfel_ply
-from objectfusion.run_folder import ObjectRecord, RunFolder, SurfelArrays
+from objectfusion.run_folder.read import ObjectRecord, RunFolder, SurfelArrays
 
 __all__ = [
     "FORMATS", "ExportConfig", "MeshingConfig", "LabelledMesh", "MeshPart", "SurfelMesh", "MeshingError",

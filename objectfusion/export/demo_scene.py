@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from detection.vocabulary import class_id as coco_class_id
-from objectfusion.run_folder import ObjectRecord, OrientedBox, SurfelArrays, object_name
+from objectfusion.run_folder.read import ObjectRecord, OrientedBox, SurfelArrays, object_name
 from surfels.camera import Intrinsics, project, transform_points
 
 
@@ -159,7 +159,7 @@ def splat(surfels: SurfelArrays, T_wc: np.ndarray, intr: Intrinsics) -> tuple[np
 
 def write_demo_run(run_dir: str | Path, n_frames: int = 12, spacing: float = 0.02, labelled: bool = True,
                    write_map=None) -> tuple[SurfelArrays, list[ObjectRecord]]:
-    """Write a complete run folder of the demo scene (the run-folder contract of objectfusion.run_folder).
+    """Write a complete run folder of the demo scene (the run-folder contract of objectfusion.run_folder.layout).
 
     ``write_map(path, surfels)`` writes map.surfels; by default ``surfels.map_io.save_map`` of a
     SurfelMap built from the arrays.
@@ -220,7 +220,7 @@ def to_surfel_map(surfels: SurfelArrays):
     """A ``surfels.map.SurfelMap`` holding the arrays (semantic channels when labelled)."""
     import torch
 
-    from objectfusion.run_folder import SEMANTIC_CLASS_CHANNEL, SEMANTIC_INSTANCE_CHANNEL
+    from objectfusion.run_folder.layout import SEMANTIC_CLASS_CHANNEL, SEMANTIC_INSTANCE_CHANNEL
     from surfels.map import SurfelMap
 
     m = SurfelMap(capacity=max(1, len(surfels)))

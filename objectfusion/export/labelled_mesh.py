@@ -11,7 +11,7 @@ from scipy.spatial import cKDTree
 
 from detection.vocabulary import class_name as coco_class_name
 from objectfusion.export.meshing import SurfelMesh
-from objectfusion.run_folder import ObjectRecord, OrientedBox, SurfelArrays
+from objectfusion.run_folder.read import ObjectRecord, OrientedBox, SurfelArrays
 
 
 @dataclass

@@ -16,7 +16,7 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from objectfusion.export.config import MeshingConfig
-from objectfusion.run_folder import SurfelArrays
+from objectfusion.run_folder.read import SurfelArrays
 
 log = logging.getLogger(__name__)
 

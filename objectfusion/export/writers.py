@@ -18,7 +18,7 @@ import trimesh
 
 from objectfusion.export.labelled_mesh import MeshPart
 from objectfusion.export.meshing import SurfelMesh
-from objectfusion.run_folder import SurfelArrays
+from objectfusion.run_folder.read import SurfelArrays
 from surfels.trajectory import atomic_write_text
 
 

@@ -16,7 +16,8 @@ import numpy as np
 import viser
 
 from objectfusion.export.labelled_mesh import objects_from_labels
-from objectfusion.run_folder import MAP_FILE, FrameDetections, ObjectRecord, RunFolder, SurfelArrays
+from objectfusion.run_folder.layout import MAP_FILE
+from objectfusion.run_folder.read import FrameDetections, ObjectRecord, RunFolder, SurfelArrays
 from objectfusion.viewer.colors import COLOR_MODES
 from objectfusion.viewer.config import ViewerConfig
 from objectfusion.viewer.images import draw_detections, fit_width, read_rgb

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from objectfusion.run_folder import SurfelArrays
+from objectfusion.run_folder.read import SurfelArrays
 
 COLOR_MODES = ("rgb", "class", "instance", "confidence")
 UNLABELLED_RGB = np.array([128, 128, 128], dtype=np.uint8)

@@ -8,7 +8,7 @@ from typing import Optional, Sequence
 import cv2
 import numpy as np
 
-from objectfusion.run_folder import FusedDetection
+from objectfusion.run_folder.read import FusedDetection
 from objectfusion.viewer.colors import instance_colors
 
 

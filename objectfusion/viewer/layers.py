@@ -18,7 +18,7 @@ import numpy as np
 import viser
 import viser.transforms as vtf
 
-from objectfusion.run_folder import ObjectRecord, SurfelArrays
+from objectfusion.run_folder.read import ObjectRecord, SurfelArrays
 from objectfusion.viewer.colors import class_colors, surfel_colors
 from objectfusion.viewer.config import ViewerConfig
 

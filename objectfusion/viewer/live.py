@@ -16,7 +16,7 @@ from typing import Any, Callable, Optional, Sequence, Union
 import numpy as np
 import viser
 
-from objectfusion.run_folder import ObjectRecord, SurfelArrays, as_fused_detection, parse_object
+from objectfusion.run_folder.read import ObjectRecord, SurfelArrays, as_fused_detection, parse_object
 from objectfusion.viewer.colors import COLOR_MODES
 from objectfusion.viewer.config import ViewerConfig
 from objectfusion.viewer.images import draw_detections, fit_width

@@ -1,19 +1,8 @@
-"""Writing a run folder. Final files are written atomically (temporary file, then rename), so a
-crash never leaves a truncated file or destroys the previous run's; per-frame streams
-(detections.jsonl) are appended and flushed line by line, so what was written survives a crash.
+"""Write run-folder files (layout in :mod:`objectfusion.run_folder.layout`).
 
-Run folder layout:
-```
-trajectory.txt            TUM format, T_wc per tracked frame (timestamps of the frames)
-map.surfels               the surfel map (surfels.map_io format)
-summary.json              frames, fps, tracking failures, per-stage timings (ms)
-config.yaml               the full configuration the run used
-detections.jsonl          per processed frame: raw detector boxes and fused boxes (with target ids)
-objects.json              per object: id, class, score, 3D boxes, surfel count
-segmentation/global/      per processed frame: NNNNNN.png (uint8 class id + 1, 0 = background),
-segmentation/active/        NNNNNN_color.png (preview); instance/NNNNNN.png (uint16 target id)
-thumbnails/NNNNNN.jpg     small colour images of the processed frames
-```
+Final files are written atomically (temporary file, then rename), so a crash never leaves a
+truncated file or destroys the previous run's; per-frame streams (detections.jsonl) are appended
+and flushed line by line, so what was written survives a crash.
 """
 
 from __future__ import annotations
@@ -22,7 +11,7 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import cv2
 import numpy as np
@@ -77,15 +66,3 @@ class JsonLinesWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def read_jsonl(path: Path) -> Iterable[dict]:
-    """Records of a JSON-lines file; errors name the file and line."""
-    with open(path) as fh:
-        for lineno, line in enumerate(fh, start=1):
-            if not line.strip():
-                continue
-            try:
-                yield json.loads(line)
-            except json.JSONDecodeError as exc:
-                raise ValueError(f"{path}:{lineno}: invalid JSON ({exc.msg})") from None

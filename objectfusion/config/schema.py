@@ -1,7 +1,7 @@
 """The run configuration: one dataclass per stage, composed here.
 
 YAML files in ``configs/`` and ``--set key=value`` overrides are applied on top of these defaults
-by ``objectfusion.configuration.load``. ``configs/default.yaml`` lists every key with its
+by ``objectfusion.yaml_io.load``. ``configs/default.yaml`` lists every key with its
 documentation and is checked against these classes by the test suite.
 """
 
@@ -13,7 +13,7 @@ from pathlib import Path
 from detection.config import DetectionConfig
 from surfels.config import SLAMConfig
 
-from objectfusion import configuration
+from objectfusion.config import yaml_io
 from objectfusion.baselines.config import GrabCutConfig
 from objectfusion.datasets.base import DatasetConfig
 from objectfusion.labelling.config import LabellingConfig, SegmentationConfig
@@ -46,7 +46,7 @@ class RunConfig:
 
 def load_run_config(files: list[str | Path] = (), overrides: list[str] = ()) -> RunConfig:
     """Defaults, then the YAML files in order, then dotted ``key=value`` overrides."""
-    return configuration.load(RunConfig, list(files), list(overrides))
+    return yaml_io.load(RunConfig, list(files), list(overrides))
 
 
 def slam_config(config: RunConfig) -> SLAMConfig:

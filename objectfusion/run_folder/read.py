@@ -1,22 +1,7 @@
-"""Read the folder that ``objectfusion run`` writes (the run-folder contract).
-
-Layout (every file optional except where a reader below needs it)::
-
-    DIR/trajectory.txt       TUM trajectory, T_wc per processed frame (metres, OpenCV camera axes)
-    DIR/map.surfels          the surfel map (surfels.map_io); semantic channels when labelled:
-                             "semantic_class" (N,) int32 COCO-80 id, -1 = none;
-                             "semantic_instance" (N,) int32 object id, 0 = none
-    DIR/summary.json         {"frames": N, "fps": ..., ...}
-    DIR/config.yaml
-    DIR/detections.jsonl     one JSON line per processed frame: {"frame", "timestamp", "raw": [...], "fused": [...]}
-    DIR/objects.json         {"objects": [{"id", "class_name", "class_id", "score", "n_surfels", "center",
-                              "aabb_min", "aabb_max", "obb": {"center", "extent", "rotation"}}]}
-    DIR/segmentation/<strategy>/000123.png        uint8 class mask (class_id + 1, 0 = background)
-    DIR/segmentation/<strategy>/000123_color.png  colour preview
-    DIR/thumbnails/000123.jpg                     small RGB thumbnails of some frames
+"""Read a run folder (layout in :mod:`objectfusion.run_folder.layout`).
 
 Every reader raises :class:`RunFolderError` naming the missing or malformed file. Nothing here
-writes; viewer and export read through this module only.
+writes; viewer, export and eval read through this module only.
 """
 
 from __future__ import annotations
@@ -25,25 +10,17 @@ import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Iterator, Optional
 
 import numpy as np
 
 from detection.types import Detection
 
-SEMANTIC_CLASS_CHANNEL = "semantic_class"
-"""Map channel: (N,) int32 COCO-80 class id per surfel, -1 = none / background."""
-SEMANTIC_INSTANCE_CHANNEL = "semantic_instance"
-"""Map channel: (N,) int32 object (target) id per surfel, 0 = none."""
+from objectfusion.run_folder.layout import (
+    DETECTIONS_FILE, MAP_FILE, OBJECTS_FILE, SEGMENTATION_DIR, SEMANTIC_CLASS_CHANNEL,
+    SEMANTIC_INSTANCE_CHANNEL, SUMMARY_FILE, THUMBNAILS_DIR, TRAJECTORY_FILE,
+)
 
-MAP_FILE = "map.surfels"
-TRAJECTORY_FILE = "trajectory.txt"
-SUMMARY_FILE = "summary.json"
-CONFIG_FILE = "config.yaml"
-DETECTIONS_FILE = "detections.jsonl"
-OBJECTS_FILE = "objects.json"
-SEGMENTATION_DIR = "segmentation"
-THUMBNAILS_DIR = "thumbnails"
 
 _FRAME_PNG = re.compile(r"^(\d+)\.png$")
 _FRAME_JPG = re.compile(r"^(\d+)\.(jpg|jpeg|png)$")
@@ -398,3 +375,15 @@ class RunFolder:
     def thumbnails(self) -> dict[int, Path]:
         """Frame index -> thumbnail image path (sorted; {} when absent)."""
         return _frame_files(self.path / THUMBNAILS_DIR, _FRAME_JPG)
+
+
+def read_jsonl(path: Path) -> Iterator[dict]:
+    """Records of a JSON-lines file; errors name the file and line."""
+    with open(path) as fh:
+        for lineno, line in enumerate(fh, start=1):
+            if not line.strip():
+                continue
+            try:
+                yield json.loads(line)
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"{path}:{lineno}: invalid JSON ({exc.msg})") from None
