@@ -127,9 +127,15 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from objectfusion.export import export_run
+    from objectfusion.export import ExportError, export_run
 
-    for path in export_run(args.dir, args.format, args.out):
+    try:
+        files = export_run(args.dir, args.format, args.out, with_points=args.with_points,
+                           with_objects=args.with_objects, force=args.force)
+    except ExportError as exc:
+        print(f"objectfusion export: error: {exc}", file=sys.stderr)
+        return 2
+    for path in files:
         print(path)
     return 0
 
@@ -210,12 +216,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_view)
 
     p = sub.add_parser("export", help="export the labelled map as meshes and a labelled point cloud",
-                       description="Mesh the surfels (Poisson with the surfel normals, density- and distance-trimmed), "
-                                   "write a scene mesh with per-vertex colour, class and instance ids, one mesh per "
-                                   "object, objects.json, and a labelled point-cloud PLY of the raw surfels.")
+                       description="Mesh the surfels (Poisson with the surfel normals, density- and distance-trimmed) "
+                                   "and write a scene with per-vertex colour, class and instance ids and one node per "
+                                   "object. --out FILE.FORMAT writes that file only (side files with --with-points / "
+                                   "--with-objects); --out FOLDER writes scene.FORMAT, objects.json, surfels.ply and, "
+                                   "for ply/obj, objects/<class>_<id>.FORMAT. Existing files are never replaced "
+                                   "without --force.")
     p.add_argument("dir", help="run folder written by objectfusion run")
     p.add_argument("--format", required=True, choices=["ply", "glb", "obj"], help="mesh file format")
     p.add_argument("--out", required=True, help="output folder, or a file path ending in .FORMAT")
+    p.add_argument("--with-points", nargs="?", const=True, default=None, metavar="FILE",
+                   help="also write the labelled surfel point cloud (PLY); default file <stem>_surfels.ply beside --out")
+    p.add_argument("--with-objects", nargs="?", const=True, default=None, metavar="FILE",
+                   help="also write objects.json (object records in the export frame); default <stem>_objects.json")
+    p.add_argument("--force", action="store_true", help="replace files that already exist")
     p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser("demo", help="the whole pipeline on the embedded synthetic scene, with metrics",

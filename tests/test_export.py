@@ -15,7 +15,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from detection.vocabulary import class_id
-from objectfusion.export import FORMATS, export_run, transfer_labels
+from objectfusion.export import FORMATS, ExportExistsError, export_run, transfer_labels
 from objectfusion.export.demo_scene import DEMO_BOXES, demo_surfels, write_demo_run
 from objectfusion.export.labelled_mesh import face_majority, objects_from_labels, submesh
 from objectfusion.export.meshing import SurfelMesh
@@ -179,16 +179,74 @@ def test_geometry_only_map_exports(tmp_path):
     run = tmp_path / "run"
     write_demo_run(run, n_frames=2, spacing=SPACING, labelled=False)
     assert not RunFolder(run).load_surfels().labelled
-    files = export_run(run, "ply", tmp_path / "out" / "room.ply")
-    assert files[0] == tmp_path / "out" / "room.ply"
+    files = export_run(run, "ply", tmp_path / "out" / "room.ply", with_points=True, with_objects=True)
+    assert files == [tmp_path / "out" / n for n in ("room.ply", "room_objects.json", "room_surfels.ply")]
     scene, v = _ply_vertex_fields(files[0])
     assert len(scene.vertices) > 1000 and "class" not in v.dtype.names
     assert not (tmp_path / "out" / "objects").exists()
-    _, pv = _ply_vertex_fields(tmp_path / "out" / "surfels.ply")
+    _, pv = _ply_vertex_fields(tmp_path / "out" / "room_surfels.ply")
     assert "class" not in pv.dtype.names
-    assert json.loads((tmp_path / "out" / "objects.json").read_text())["objects"] == []
+    assert json.loads((tmp_path / "out" / "room_objects.json").read_text())["objects"] == []
     glb = export_run(run, "glb", tmp_path / "glb")[0]
     assert list(trimesh.load(glb, process=False).graph.nodes_geometry) == ["background"]
+
+
+def test_out_file_writes_that_file_only(tmp_path, run_dir):
+    """--out FILE: nothing beside it, even where an objects.json of the user's already sits."""
+    mine = tmp_path / "objects.json"
+    mine.write_text("the user's own file")
+    files = export_run(run_dir, "glb", tmp_path / "desk.glb")
+    assert files == [tmp_path / "desk.glb"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["desk.glb", "objects.json"]
+    assert mine.read_text() == "the user's own file"
+
+
+def test_side_files_only_when_asked_and_where_named(tmp_path, run_dir):
+    files = export_run(run_dir, "obj", tmp_path / "a" / "desk.obj", with_points=tmp_path / "pts" / "cloud.ply",
+                       with_objects=True)
+    assert files == [tmp_path / "a" / "desk.obj", tmp_path / "a" / "desk_objects.json", tmp_path / "pts" / "cloud.ply"]
+    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["desk.obj", "desk_objects.json"]
+    doc = json.loads((tmp_path / "a" / "desk_objects.json").read_text())
+    assert [o["mesh"]["file"] for o in doc["objects"]] == ["desk.obj", "desk.obj"]
+
+
+def test_folder_receives_the_documented_set(exported):
+    folder, files = exported["ply"]
+    assert sorted(str(p.relative_to(folder)) for p in files) == [
+        "objects.json", "objects/cup_2.ply", "objects/suitcase_1.ply", "scene.ply", "surfels.ply"]
+    folder, files = exported["glb"]
+    assert sorted(p.name for p in files) == ["objects.json", "scene.glb", "surfels.ply"]
+
+
+def test_existing_files_are_never_replaced_without_force(tmp_path, run_dir):
+    target = tmp_path / "desk.glb"
+    target.write_bytes(b"old")
+    with pytest.raises(ExportExistsError, match=r"desk\.glb already exists.*--force"):
+        export_run(run_dir, "glb", target)
+    assert target.read_bytes() == b"old"
+    # A side file that exists stops the export before the scene file is written.
+    (tmp_path / "room_objects.json").write_text("{}")
+    with pytest.raises(ExportExistsError, match="room_objects.json"):
+        export_run(run_dir, "ply", tmp_path / "room.ply", with_objects=True)
+    assert not (tmp_path / "room.ply").exists()
+    # In a folder export a per-object file counts too, and nothing else is written.
+    (tmp_path / "f" / "objects").mkdir(parents=True)
+    (tmp_path / "f" / "objects" / "cup_2.ply").write_text("mine")
+    with pytest.raises(ExportExistsError, match=r"cup_2\.ply"):
+        export_run(run_dir, "ply", tmp_path / "f")
+    assert sorted(p.name for p in (tmp_path / "f").rglob("*")) == ["cup_2.ply", "objects"]
+    # --force replaces.
+    files = export_run(run_dir, "glb", target, force=True)
+    assert files == [target] and target.read_bytes()[:4] == b"glTF"
+
+
+def test_cli_refuses_to_overwrite_and_names_the_file(tmp_path, run_dir, capsys):
+    from objectfusion.cli import main
+
+    (tmp_path / "desk.glb").write_bytes(b"old")
+    assert main(["export", str(run_dir), "--format", "glb", "--out", str(tmp_path / "desk.glb")]) == 2
+    err = capsys.readouterr().err
+    assert str(tmp_path / "desk.glb") in err and "--force" in err
 
 
 def test_ball_pivoting_also_exports(tmp_path, run_dir):

@@ -45,8 +45,3 @@ class ExportConfig:
     """What ``objectfusion export`` writes."""
 
     meshing: MeshingConfig = field(default_factory=MeshingConfig)
-    # Also write the labelled raw surfel point cloud (surfels.ply).
-    write_point_cloud: bool = True
-    # Also write one mesh file per object (objects/<class>_<id>.<fmt>) for ply and obj; glb holds
-    # the objects as nodes of the one scene file.
-    write_object_files: bool = True

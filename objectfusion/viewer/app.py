@@ -274,7 +274,8 @@ class RunViewer:
             self.gui_export.disabled = True
             self.gui_export_status.content = f"Exporting {fmt}..."
             try:
-                files = export_surfels(self.surfels, self.objects, fmt, self.run.path / "export")
+                # The button re-exports into the run's own export/ folder: replacing its last export is the point.
+                files = export_surfels(self.surfels, self.objects, fmt, self.run.path / "export", force=True)
                 self.last_export = files
                 self.gui_export_status.content = "Wrote " + ", ".join(f"`{p.relative_to(self.run.path)}`" for p in files)
             except Exception as exc:  # shown to the user; the viewer keeps running
