@@ -130,8 +130,9 @@ def _cmd_export(args: argparse.Namespace) -> int:
     from objectfusion.export import ExportError, export_run
 
     try:
-        files = export_run(args.dir, args.format, args.out, with_points=args.with_points,
-                           with_objects=args.with_objects, force=args.force)
+        files = export_run(args.dir, args.format, args.out, up_from=args.up_from, up_axis=args.up,
+                           boxes=args.boxes, with_points=args.with_points, with_objects=args.with_objects,
+                           force=args.force)
     except ExportError as exc:
         print(f"objectfusion export: error: {exc}", file=sys.stderr)
         return 2
@@ -229,6 +230,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write the labelled surfel point cloud (PLY); default file <stem>_surfels.ply beside --out")
     p.add_argument("--with-objects", nargs="?", const=True, default=None, metavar="FILE",
                    help="also write objects.json (object records in the export frame); default <stem>_objects.json")
+    p.add_argument("--up", choices=["y", "z"], default=None,
+                   help="up axis of ply / obj / usd files (default z); glb is always +Y up (glTF)")
+    p.add_argument("--up-from", choices=["auto", "ground_truth", "plane", "camera", "none"], default="auto",
+                   help="where up comes from: auto (the dataset's ground-truth world when it has a known up axis, "
+                        "else the map's dominant horizontal plane, else the first camera), ground_truth, plane, "
+                        "camera (first camera's -y), none (keep the map frame)")
+    p.add_argument("--boxes", action="store_true", help="add each object's oriented 3D box as a wireframe node (glb)")
     p.add_argument("--force", action="store_true", help="replace files that already exist")
     p.set_defaults(func=_cmd_export)
 

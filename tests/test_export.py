@@ -31,6 +31,19 @@ def _ply_vertex_fields(path) -> np.ndarray:
     return loaded, loaded.metadata["_ply_raw"]["vertex"]["data"]
 
 
+def _ply_map_to_export(path) -> np.ndarray:
+    """The 4x4 map -> export transform a PLY records in its ``comment objectfusion map_to_export`` line."""
+    header = open(path, "rb").read().split(b"end_header", 1)[0].decode("ascii")
+    line = next(x for x in header.splitlines() if x.startswith("comment objectfusion map_to_export"))
+    return np.array([float(v) for v in line.split(")")[1].split()]).reshape(4, 4)
+
+
+def _to_map(path, points: np.ndarray) -> np.ndarray:
+    """Export-frame points of ``path`` back in the run's map frame (through the recorded transform)."""
+    T = np.linalg.inv(_ply_map_to_export(path))
+    return np.asarray(points, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+
+
 def _box(i: int):
     b = DEMO_BOXES[i]
     lo = np.array([b.center_xy[0] - b.size[0] / 2, b.center_xy[1] - b.size[1] / 2, 0.0])
@@ -85,6 +98,10 @@ def test_scene_ply_has_colour_class_and_instance(exported, truth):
     # A second reader agrees on the vertex count.
     o3 = o3d.io.read_triangle_mesh(str(folder / "scene.ply"))
     assert len(o3.vertices) == len(scene.vertices) == len(v) > 1000
+    # The file is gravity-aligned +Z up: the demo floor (map z = 0, normal +z) is level in it.
+    T = _ply_map_to_export(folder / "scene.ply")
+    np.testing.assert_allclose(T[:3, :3] @ [0, 0, 1], [0, 0, 1], atol=1e-3)
+    scene.vertices = _to_map(folder / "scene.ply", scene.vertices)
     # Geometry: Poisson + trimming stays on the true surface (the floor and the two boxes).
     t_surf, t_tree = truth
     dist, nearest = t_tree.query(scene.vertices)
@@ -115,6 +132,7 @@ def test_one_ply_per_object_matching_its_box(exported):
         path = folder / "objects" / f"{b.class_name}_{b.object_id}.ply"
         assert path in files
         mesh, v = _ply_vertex_fields(path)
+        mesh.vertices = _to_map(path, mesh.vertices)
         # Triangles go to the majority vertex instance, so a few seam vertices may belong to the floor.
         assert np.mean(v["instance"] == b.object_id) > 0.9
         lo, hi = _box(i)
@@ -167,11 +185,13 @@ def test_labelled_surfel_point_cloud(exported):
     s, _ = demo_surfels(spacing=SPACING)
     _, v = _ply_vertex_fields(folder / "surfels.ply")
     assert list(v.dtype.names) == ["x", "y", "z", "nx", "ny", "nz", "red", "green", "blue", "class", "instance"]
-    np.testing.assert_array_equal(np.stack([v["x"], v["y"], v["z"]], 1), s.position)
+    xyz = _to_map(folder / "surfels.ply", np.stack([v["x"], v["y"], v["z"]], 1))
+    np.testing.assert_allclose(xyz, s.position, atol=1e-5)
     np.testing.assert_array_equal(v["instance"], s.semantic_instance)
     np.testing.assert_array_equal(v["class"], s.semantic_class)
     pcd = o3d.io.read_point_cloud(str(folder / "surfels.ply"))
-    np.testing.assert_allclose(np.asarray(pcd.normals), s.normal, atol=1e-6)
+    R = _ply_map_to_export(folder / "surfels.ply")[:3, :3]
+    np.testing.assert_allclose(np.asarray(pcd.normals) @ R, s.normal, atol=1e-6)
     np.testing.assert_allclose(np.asarray(pcd.colors), np.rint(s.color * 255) / 255, atol=1e-6)
 
 

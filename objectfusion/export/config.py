@@ -41,7 +41,30 @@ class MeshingConfig:
 
 
 @dataclass
+class GravityConfig:
+    """The up direction of a map from its dominant large horizontal plane (RANSAC, open3d)."""
+
+    # Points are thinned to one per voxel of this size first (metres), so a plane's support counts
+    # its area, not how close the camera came to it.
+    voxel_m: float = 0.02
+    # RANSAC inlier distance to a plane, metres (a few times the depth noise of a surfel map).
+    distance_threshold_m: float = 0.015
+    # RANSAC hypotheses per plane.
+    ransac_iterations: int = 1000
+    # Planes peeled off the map one after the other (largest first) before choosing among them.
+    max_planes: int = 6
+    # A plane counts as large when it holds at least this fraction of the thinned points. Unitless.
+    min_plane_fraction: float = 0.05
+    # The chosen plane's normal must be within this angle of the first camera's up (-y) axis,
+    # degrees: a hand-held camera rolls and pitches well under this, while walls are ~90 deg off.
+    max_tilt_deg: float = 45.0
+    # Seed of open3d's RANSAC sampling (the same map gives the same frame every export).
+    seed: int = 0
+
+
+@dataclass
 class ExportConfig:
-    """What ``objectfusion export`` writes."""
+    """What ``objectfusion export`` computes: the mesh and the gravity alignment."""
 
     meshing: MeshingConfig = field(default_factory=MeshingConfig)
+    gravity: GravityConfig = field(default_factory=GravityConfig)
