@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Set up ObjectFusion in ./.venv on a fresh machine.
 #   bash scripts/setup.sh          the package and its runtime dependencies
-#   bash scripts/setup.sh --test   also what the test suite needs (pytest, evo, nbclient, Chromium)
+#   bash scripts/setup.sh --test   also what the test suite needs (pytest, evo, nbclient, Chromium,
+#                                  node with gltf-validator and model-viewer in .tools/)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -32,6 +33,14 @@ if [ "$with_test" = 1 ]; then
   .venv/bin/python -m pip install -q -e ".[test]"
   # The viewer's browser test drives Debian's Chromium; never a downloaded browser.
   { command -v chromium && command -v chromedriver; } >/dev/null 2>&1 || apt_install chromium chromium-driver
+  # The export tests' real glTF clients: Khronos glTF-Validator and Google's <model-viewer>, npm
+  # packages in .tools/node_modules (git-ignored), run by Debian's node.
+  { command -v node && command -v npm; } >/dev/null 2>&1 || apt_install nodejs npm
+  if [ ! -d .tools/node_modules/gltf-validator ] || [ ! -d .tools/node_modules/@google/model-viewer ]; then
+    mkdir -p .tools
+    npm install --prefix .tools --no-audit --no-fund --loglevel=error \
+      gltf-validator@2.0.0-dev.3.10 @google/model-viewer@4.4.0 >/dev/null
+  fi
 else
   .venv/bin/python -m pip install -q -e .
 fi

@@ -22,6 +22,8 @@ from objectfusion.export.meshing import SurfelMesh
 from objectfusion.export.writers import surfel_ply_bytes
 from objectfusion.run_folder import RunFolder, RunFolderError, SurfelArrays
 
+from gltf_clients import assert_valid_glb
+
 SPACING = 0.03  # m between demo surfels: small map, fast Poisson
 
 
@@ -158,6 +160,7 @@ def test_glb_has_one_node_per_object_and_the_background(exported):
         assert len(node.vertices) == len(ply.vertices)
     bg = scene.geometry["background"]
     assert np.mean(np.asarray(bg.vertex_attributes["_instance"]) == 0) > 0.95
+    assert_valid_glb(folder / "scene.glb")
 
 
 def test_objects_json_beside_the_export(exported):
@@ -209,6 +212,7 @@ def test_geometry_only_map_exports(tmp_path):
     assert json.loads((tmp_path / "out" / "room_objects.json").read_text())["objects"] == []
     glb = export_run(run, "glb", tmp_path / "glb")[0]
     assert list(trimesh.load(glb, process=False).graph.nodes_geometry) == ["background"]
+    assert_valid_glb(glb)
 
 
 def test_out_file_writes_that_file_only(tmp_path, run_dir):
@@ -219,6 +223,7 @@ def test_out_file_writes_that_file_only(tmp_path, run_dir):
     assert files == [tmp_path / "desk.glb"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["desk.glb", "objects.json"]
     assert mine.read_text() == "the user's own file"
+    assert_valid_glb(tmp_path / "desk.glb")
 
 
 def test_side_files_only_when_asked_and_where_named(tmp_path, run_dir):
@@ -258,6 +263,7 @@ def test_existing_files_are_never_replaced_without_force(tmp_path, run_dir):
     # --force replaces.
     files = export_run(run_dir, "glb", target, force=True)
     assert files == [target] and target.read_bytes()[:4] == b"glTF"
+    assert_valid_glb(target)
 
 
 def test_cli_refuses_to_overwrite_and_names_the_file(tmp_path, run_dir, capsys):

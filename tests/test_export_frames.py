@@ -18,6 +18,8 @@ from objectfusion.export.writers import read_glb_json
 from objectfusion.run_folder import RunFolder
 from surfels.trajectory import write_tum_trajectory
 
+from gltf_clients import assert_valid_glb
+
 SPACING = 0.03
 
 
@@ -187,6 +189,7 @@ def test_glb_is_y_up_with_object_nodes_at_the_object_centres(glb_export):
         assert prim["mode"] == 1 and doc["accessors"][prim["attributes"]["POSITION"]]["count"] == 24
     bg = nodes["background"]
     assert "translation" not in bg and bg["extras"]["kind"] == "background"
+    assert_valid_glb(out)  # with the LINES box nodes and the _class / _instance attributes
     # objects.json agrees with the file.
     objs = json.loads(out.with_name("scene_objects.json").read_text())
     assert objs["frame"]["map_to_export"] == frame["map_to_export"]

@@ -185,6 +185,7 @@ def patch_glb(data: bytes, node_extras: dict[str, dict], asset_extras: Optional[
                 del node["matrix"]
                 if np.any(M[:3, 3] != 0):
                     node["translation"] = [float(v) for v in M[:3, 3]]
+    _set_buffer_view_targets(doc)
     doc.setdefault("asset", {})["generator"] = "ObjectFusion export (trimesh)"
     if asset_extras:
         doc["asset"]["extras"] = asset_extras
@@ -195,6 +196,21 @@ def patch_glb(data: bytes, node_extras: dict[str, dict], asset_extras: Optional[
     if binary:
         chunks += struct.pack("<I4s", len(binary), b"BIN\0") + binary
     return struct.pack("<4sII", b"glTF", 2, 12 + len(chunks)) + chunks
+
+
+def _set_buffer_view_targets(doc: dict) -> None:
+    """bufferView.target for vertex (ARRAY_BUFFER) and index (ELEMENT_ARRAY_BUFFER) data, which the
+    Khronos validator asks for and trimesh leaves out."""
+    views, accessors = doc.get("bufferViews", []), doc.get("accessors", [])
+    for mesh in doc.get("meshes", []):
+        for prim in mesh.get("primitives", []):
+            pairs = [(a, 34962) for a in prim.get("attributes", {}).values()]
+            if "indices" in prim:
+                pairs.append((prim["indices"], 34963))
+            for acc, target in pairs:
+                view = accessors[acc].get("bufferView")
+                if view is not None:
+                    views[view]["target"] = target
 
 
 def surfel_ply_bytes(surfels: SurfelArrays, comments: tuple[str, ...] = ()) -> bytes:
