@@ -224,7 +224,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "for ply/obj, objects/<class>_<id>.FORMAT. Existing files are never replaced "
                                    "without --force.")
     p.add_argument("dir", help="run folder written by objectfusion run")
-    p.add_argument("--format", required=True, choices=["ply", "glb", "obj"], help="mesh file format")
+    p.add_argument("--format", required=True, choices=["ply", "glb", "obj", "usd", "usda", "usdz"],
+                   help="file format: ply, glb (glTF binary), obj, or USD (usd crate, usda text, usdz package; "
+                        "needs the optional extra objectfusion[usd])")
     p.add_argument("--out", required=True, help="output folder, or a file path ending in .FORMAT")
     p.add_argument("--with-points", nargs="?", const=True, default=None, metavar="FILE",
                    help="also write the labelled surfel point cloud (PLY); default file <stem>_surfels.ply beside --out")
@@ -236,7 +238,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where up comes from: auto (the dataset's ground-truth world when it has a known up axis, "
                         "else the map's dominant horizontal plane, else the first camera), ground_truth, plane, "
                         "camera (first camera's -y), none (keep the map frame)")
-    p.add_argument("--boxes", action="store_true", help="add each object's oriented 3D box as a wireframe node (glb)")
+    p.add_argument("--boxes", action="store_true", help="add each object's oriented 3D box as a wireframe node (glb, usd*)")
     p.add_argument("--force", action="store_true", help="replace files that already exist")
     p.set_defaults(func=_cmd_export)
 

@@ -34,6 +34,7 @@ from objectfusion.export.paths import (FOLDER_SET, SCENE_GRAPH_FORMATS, ExportEr
 from objectfusion.export.frame import (frame_metadata, transform_labelled, transform_parts, transform_records,
                                        transform_surfels)
 from objectfusion.export.gravity import UP_METHODS, UpMethod, estimate_up, export_frame, ground_truth_up
+from objectfusion.export.usd_writer import USD_FORMATS, require_usd, write_usd
 from objectfusion.export.writers import (write_glb_scene, write_obj, write_objects_json, write_ply_mesh,
                                          write_surfel_ply)
 from objectfusion.run_folder import TRAJECTORY_FILE, ObjectRecord, RunFolder, SurfelArrays
@@ -43,7 +44,7 @@ __all__ = [
     "export_run", "export_surfels", "ExportError", "ExportExistsError", "FOLDER_SET", "build_parts", "mesh_surfels", "label_mesh", "transfer_labels",
 ]
 
-FORMATS = ("ply", "glb", "obj")
+FORMATS = ("ply", "glb", "obj", "usd", "usda", "usdz")
 log = logging.getLogger(__name__)
 
 
@@ -85,6 +86,8 @@ def export_surfels(surfels: SurfelArrays, objects: list[ObjectRecord], fmt: str,
     if boxes and fmt not in SCENE_GRAPH_FORMATS:
         raise ExportError(f"export: --boxes needs a scene-graph format ({', '.join(SCENE_GRAPH_FORMATS)}), not {fmt}")
     refuse_existing(paths.fixed(), force)
+    if fmt in USD_FORMATS:
+        require_usd()  # before the slow part
     first = None if poses is None or len(poses) == 0 else np.asarray(poses[0], dtype=np.float64)
     up = estimate_up(surfels.position, first, up_from, config.gravity, gt_up)
     if up_from == "none":
@@ -107,6 +110,8 @@ def export_surfels(surfels: SurfelArrays, objects: list[ObjectRecord], fmt: str,
     records = tuple(p.record for p in parts if p.record is not None)
     if fmt == "glb":
         written.append(write_glb_scene(paths.scene, parts, frame, boxes=boxes))
+    elif fmt in USD_FORMATS:
+        written.append(write_usd(paths.scene, parts, axis, frame, boxes=boxes))
     elif fmt == "ply":
         written.append(write_ply_mesh(paths.scene, labelled.mesh, labelled.vertex_class, labelled.vertex_instance,
                                       frame, records))
@@ -143,6 +148,8 @@ def export_run(run_dir: str | Path, fmt: str, out_path: str | Path, config: Opti
     if up_from not in UP_METHODS:
         raise ExportError(f"export: up source must be one of {', '.join(UP_METHODS)}, got {up_from!r}")
     refuse_existing(plan_paths(fmt, out_path, FORMATS, with_points, with_objects).fixed(), force)
+    if fmt in USD_FORMATS:
+        require_usd()
     run = RunFolder(run_dir)
     poses = run.trajectory()[1] if run.has(TRAJECTORY_FILE) else None
     gt_up = ground_truth_up(run) if up_from in ("auto", "ground_truth") else None
