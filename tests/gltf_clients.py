@@ -125,6 +125,7 @@ def chromium(profile_dir: Path, width: int = 1024, height: int = 768):
         opts.add_argument(flag)
     driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
     driver.set_page_load_timeout(60)
+    driver.set_script_timeout(60)
     try:
         yield driver
     finally:
@@ -145,14 +146,18 @@ def load_in_model_viewer(driver, glb: Path, site: Path, orbit: str = "0deg 75deg
         driver.get(url + "/index.html")
         end = time.monotonic() + timeout_s
         state = {}
+        from selenium.common.exceptions import TimeoutException
+
         while time.monotonic() < end:
-            state = driver.execute_script("return window.mvState || {};")
+            try:
+                state = driver.execute_script("return window.mvState || {};")
+            except TimeoutException:  # the page is busy parsing / drawing a large model
+                continue
             if state.get("loaded") or state.get("error"):
                 break
             time.sleep(0.25)
         if state.get("loaded"):
-            # Wait until the first frame is drawn (model-viewer fires poster-dismissed / sets its canvas).
-            driver.execute_script("return document.getElementById('mv').updateComplete;")
+            # Give the software renderer time to draw the first frames.
             time.sleep(2.0)
             if screenshot is not None:
                 screenshot.write_bytes(driver.find_element("id", "mv").screenshot_as_png)

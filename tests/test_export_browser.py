@@ -58,5 +58,5 @@ def test_model_viewer_loads_the_glb_upright_with_the_maps_bounding_box(camera_fr
     from PIL import Image
 
     px = np.asarray(Image.open(tmp_path / "shot.png").convert("RGB")).astype(int)
-    red = (px[..., 0] > 150) & (px[..., 1] < 110) & (px[..., 2] < 110)
+    red = (px[..., 0] > 150) & (px[..., 0] - px[..., 1] > 60) & (px[..., 0] - px[..., 2] > 60)
     assert red.mean() > 0.002, f"no red suitcase in the screenshot {tmp_path / 'shot.png'}"

@@ -18,7 +18,7 @@ class MeshingConfig:
     # ``poisson_cell_radius_factor`` x the median surfel radius, clamped to [6, poisson_max_depth].
     poisson_depth: int = 0
     # Upper bound of the automatic Poisson depth (memory grows ~4x per level). Octree levels.
-    poisson_max_depth: int = 10
+    poisson_max_depth: int = 9
     # Automatic depth: target octree cell size as a multiple of the median surfel radius. Unitless.
     poisson_cell_radius_factor: float = 1.0
     # Threads of the Poisson solver. 1 makes re-exports of a map bit-identical; -1 uses all cores

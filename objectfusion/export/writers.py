@@ -186,6 +186,7 @@ def patch_glb(data: bytes, node_extras: dict[str, dict], asset_extras: Optional[
                 if np.any(M[:3, 3] != 0):
                     node["translation"] = [float(v) for v in M[:3, 3]]
     _set_buffer_view_targets(doc)
+    _scan_material(doc)
     doc.setdefault("asset", {})["generator"] = "ObjectFusion export (trimesh)"
     if asset_extras:
         doc["asset"]["extras"] = asset_extras
@@ -196,6 +197,22 @@ def patch_glb(data: bytes, node_extras: dict[str, dict], asset_extras: Optional[
     if binary:
         chunks += struct.pack("<I4s", len(binary), b"BIN\0") + binary
     return struct.pack("<4sII", b"glTF", 2, 12 + len(chunks)) + chunks
+
+
+def _scan_material(doc: dict) -> None:
+    """Give the triangle primitives that have none a material fit for a colour scan: vertex colours
+    as they are (white, non-metallic, rough; glTF's default material is fully metallic, which
+    shows the colours dark) and double-sided (a scan is open surfaces seen from either side)."""
+    prims = [p for m in doc.get("meshes", []) for p in m.get("primitives", [])
+             if p.get("mode", 4) == 4 and "material" not in p]
+    if not prims:
+        return
+    materials = doc.setdefault("materials", [])
+    materials.append({"name": "objectfusion_scan", "doubleSided": True,
+                      "pbrMetallicRoughness": {"baseColorFactor": [1.0, 1.0, 1.0, 1.0], "metallicFactor": 0.0,
+                                               "roughnessFactor": 1.0}})
+    for p in prims:
+        p["material"] = len(materials) - 1
 
 
 def _set_buffer_view_targets(doc: dict) -> None:
