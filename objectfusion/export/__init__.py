@@ -1,16 +1,22 @@
-"""Export a run's surfel map as labelled meshes (PLY / GLB / OBJ) and a labelled point cloud.
+"""Export a run's surfel map as labelled meshes (PLY / GLB / OBJ / USD) and a labelled point cloud.
 
 ``export_run(run_dir, fmt, out_path)`` is what ``objectfusion export DIR --format F --out PATH`` calls.
 Only named paths are written (``objectfusion.export.paths``): ``out_path`` ending in ``.<fmt>`` is
 that one file (the labelled point cloud and objects.json only with ``with_points`` /
 ``with_objects``); a folder receives the set ``FOLDER_SET``. An existing file is replaced only
-with ``force``. Files:
+with ``force``.
+
+Everything is written in one gravity-aligned export frame (``objectfusion.export.gravity``): glTF
++Y up, the others +Z up unless ``up_axis="y"``, metres; each file records the map -> export
+transform (``objectfusion.export.frame.frame_metadata``). Files:
 
 - the scene (``scene.<fmt>`` in a folder): the whole mesh. PLY: per-vertex colour plus ``class`` /
-  ``instance`` int32 vertex properties. GLB: one node per object (``<class>_<id>``) and one
-  ``background`` node. OBJ: vertex colours.
-- ``objects/<class>_<id>.<fmt>`` (ply, obj; folder only): one mesh per object.
-- objects.json: the run's object records plus each object's exported mesh.
+  ``instance`` int32 vertex properties and one comment per object. GLB: one node per object
+  (``<class>_<id>``) at its centre with a local mesh and its record in ``extras``, one
+  ``background`` node, optional box wireframes. OBJ: vertex colours, one group per object. USD
+  (usd / usda / usdz): labelled object prims (``objectfusion.export.usd_writer``).
+- ``objects/<class>_<id>.<fmt>`` (ply, obj; folder only): one mesh per object (export frame).
+- objects.json: the object records in the export frame plus each object's exported mesh.
 - the point cloud (``surfels.ply``): the raw surfels, x y z nx ny nz red green blue class instance.
 
 A geometry-only map (no semantic channels) exports the mesh, a background-only scene and the

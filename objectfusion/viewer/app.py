@@ -275,7 +275,9 @@ class RunViewer:
             self.gui_export_status.content = f"Exporting {fmt}..."
             try:
                 # The button re-exports into the run's own export/ folder: replacing its last export is the point.
-                files = export_surfels(self.surfels, self.objects, fmt, self.run.path / "export", force=True)
+                poses = np.stack([e.T_wc for e in self.timeline]) if self.timeline else None
+                files = export_surfels(self.surfels, self.objects, fmt, self.run.path / "export", poses=poses,
+                                       force=True)
                 self.last_export = files
                 self.gui_export_status.content = "Wrote " + ", ".join(f"`{p.relative_to(self.run.path)}`" for p in files)
             except Exception as exc:  # shown to the user; the viewer keeps running
