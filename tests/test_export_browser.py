@@ -39,10 +39,21 @@ def camera_frame_glb(tmp_path_factory):
     write_tum_trajectory(run / "trajectory.txt", stamps, np.einsum("ij,njk->nik", M, poses))
     out = tmp_path_factory.mktemp("out") / "demo.glb"
     export_run(run, "glb", out)
-    return out
+    return out, s.position
+
+
+def _map_box_in_file(glb, map_points):
+    """(min, max) of the map's surfels carried into the file's frame by its recorded transform."""
+    from objectfusion.export.writers import read_glb_json
+
+    doc, _ = read_glb_json(glb.read_bytes())
+    T = np.array(doc["asset"]["extras"]["objectfusion"]["map_to_export"])
+    p = map_points.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+    return p.min(0), p.max(0)
 
 
 def test_model_viewer_loads_the_glb_upright_with_the_maps_bounding_box(camera_frame_glb, tmp_path):
+    camera_frame_glb, map_points = camera_frame_glb
     assert_valid_glb(camera_frame_glb)
     expected = trimesh.load(camera_frame_glb, process=False).bounds  # (2, 3) with the node transforms
     with chromium(tmp_path / "profile") as driver:
@@ -51,6 +62,12 @@ def test_model_viewer_loads_the_glb_upright_with_the_maps_bounding_box(camera_fr
     size, centre = np.array(state["size"]), np.array(state["center"])
     np.testing.assert_allclose(size, expected[1] - expected[0], atol=2e-3)
     np.testing.assert_allclose(centre, expected.mean(0), atol=2e-3)
+    # ... and the map's: its surfels' box in the file's frame. Trimming keeps mesh vertices within
+    # 1.5 surfel radii (3.4 cm here) of a surfel, so each face of the box may lie that far out.
+    lo, hi = _map_box_in_file(camera_frame_glb, map_points)
+    reach = 1.5 * 0.75 * 0.03
+    assert np.all(size >= hi - lo - 0.01) and np.all(size <= hi - lo + 2 * reach)
+    np.testing.assert_allclose(centre, (lo + hi) / 2, atol=reach)
     # Upright: +Y is the demo's vertical, the suitcase's 0.5 m; the floor spans ~2 m across.
     assert size[1] == pytest.approx(0.5, abs=0.03)
     assert size[0] > 1.8 and size[2] > 1.8
