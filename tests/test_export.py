@@ -353,3 +353,17 @@ def test_labels_from_the_labellers_channels_when_no_semantic_channels():
     s = SurfelArrays.from_map(m)
     assert s.semantic_class.tolist() == [41, -1, -1]
     assert s.semantic_instance.tolist() == [4, 0, 0]
+
+
+def test_cli_options_that_do_not_apply_are_refused(tmp_path, run_dir, capsys):
+    from objectfusion.cli import main
+
+    assert main(["export", str(run_dir), "--format", "glb", "--up", "z", "--out", str(tmp_path / "a.glb")]) == 2
+    assert "+Y up" in capsys.readouterr().err
+    assert main(["export", str(run_dir), "--format", "ply", "--boxes", "--out", str(tmp_path / "a.ply")]) == 2
+    assert "--boxes" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+    assert main(["export", str(run_dir), "--format", "obj", "--up", "y", "--with-objects",
+                 "--out", str(tmp_path / "a.obj")]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.obj", "a_objects.json"]
+    assert json.loads((tmp_path / "a_objects.json").read_text())["frame"]["up_axis"] == "+Y"
