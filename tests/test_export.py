@@ -15,12 +15,14 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from detection.vocabulary import class_id
-from objectfusion.export import FORMATS, export_run, transfer_labels
+from objectfusion.export import FORMATS, ExportExistsError, export_run, transfer_labels
 from objectfusion.export.demo_scene import DEMO_BOXES, demo_surfels, write_demo_run
 from objectfusion.export.labelled_mesh import face_majority, objects_from_labels, submesh
 from objectfusion.export.meshing import SurfelMesh
 from objectfusion.export.writers import surfel_ply_bytes
 from objectfusion.run_folder.read import RunFolder, RunFolderError, SurfelArrays
+
+from gltf_clients import assert_valid_glb
 
 SPACING = 0.03  # m between demo surfels: small map, fast Poisson
 
@@ -29,6 +31,19 @@ def _ply_vertex_fields(path) -> np.ndarray:
     """The vertex element of a PLY as a structured array (trimesh's raw PLY reader)."""
     loaded = trimesh.load(path, process=False)
     return loaded, loaded.metadata["_ply_raw"]["vertex"]["data"]
+
+
+def _ply_map_to_export(path) -> np.ndarray:
+    """The 4x4 map -> export transform a PLY records in its ``comment objectfusion map_to_export`` line."""
+    header = open(path, "rb").read().split(b"end_header", 1)[0].decode("ascii")
+    line = next(x for x in header.splitlines() if x.startswith("comment objectfusion map_to_export"))
+    return np.array([float(v) for v in line.split(")")[1].split()]).reshape(4, 4)
+
+
+def _to_map(path, points: np.ndarray) -> np.ndarray:
+    """Export-frame points of ``path`` back in the run's map frame (through the recorded transform)."""
+    T = np.linalg.inv(_ply_map_to_export(path))
+    return np.asarray(points, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
 
 
 def _box(i: int):
@@ -85,6 +100,10 @@ def test_scene_ply_has_colour_class_and_instance(exported, truth):
     # A second reader agrees on the vertex count.
     o3 = o3d.io.read_triangle_mesh(str(folder / "scene.ply"))
     assert len(o3.vertices) == len(scene.vertices) == len(v) > 1000
+    # The file is gravity-aligned +Z up: the demo floor (map z = 0, normal +z) is level in it.
+    T = _ply_map_to_export(folder / "scene.ply")
+    np.testing.assert_allclose(T[:3, :3] @ [0, 0, 1], [0, 0, 1], atol=1e-3)
+    scene.vertices = _to_map(folder / "scene.ply", scene.vertices)
     # Geometry: Poisson + trimming stays on the true surface (the floor and the two boxes).
     t_surf, t_tree = truth
     dist, nearest = t_tree.query(scene.vertices)
@@ -115,6 +134,7 @@ def test_one_ply_per_object_matching_its_box(exported):
         path = folder / "objects" / f"{b.class_name}_{b.object_id}.ply"
         assert path in files
         mesh, v = _ply_vertex_fields(path)
+        mesh.vertices = _to_map(path, mesh.vertices)
         # Triangles go to the majority vertex instance, so a few seam vertices may belong to the floor.
         assert np.mean(v["instance"] == b.object_id) > 0.9
         lo, hi = _box(i)
@@ -140,6 +160,7 @@ def test_glb_has_one_node_per_object_and_the_background(exported):
         assert len(node.vertices) == len(ply.vertices)
     bg = scene.geometry["background"]
     assert np.mean(np.asarray(bg.vertex_attributes["_instance"]) == 0) > 0.95
+    assert_valid_glb(folder / "scene.glb")
 
 
 def test_objects_json_beside_the_export(exported):
@@ -167,11 +188,13 @@ def test_labelled_surfel_point_cloud(exported):
     s, _ = demo_surfels(spacing=SPACING)
     _, v = _ply_vertex_fields(folder / "surfels.ply")
     assert list(v.dtype.names) == ["x", "y", "z", "nx", "ny", "nz", "red", "green", "blue", "class", "instance"]
-    np.testing.assert_array_equal(np.stack([v["x"], v["y"], v["z"]], 1), s.position)
+    xyz = _to_map(folder / "surfels.ply", np.stack([v["x"], v["y"], v["z"]], 1))
+    np.testing.assert_allclose(xyz, s.position, atol=1e-5)
     np.testing.assert_array_equal(v["instance"], s.semantic_instance)
     np.testing.assert_array_equal(v["class"], s.semantic_class)
     pcd = o3d.io.read_point_cloud(str(folder / "surfels.ply"))
-    np.testing.assert_allclose(np.asarray(pcd.normals), s.normal, atol=1e-6)
+    R = _ply_map_to_export(folder / "surfels.ply")[:3, :3]
+    np.testing.assert_allclose(np.asarray(pcd.normals) @ R, s.normal, atol=1e-6)
     np.testing.assert_allclose(np.asarray(pcd.colors), np.rint(s.color * 255) / 255, atol=1e-6)
 
 
@@ -179,16 +202,77 @@ def test_geometry_only_map_exports(tmp_path):
     run = tmp_path / "run"
     write_demo_run(run, n_frames=2, spacing=SPACING, labelled=False)
     assert not RunFolder(run).load_surfels().labelled
-    files = export_run(run, "ply", tmp_path / "out" / "room.ply")
-    assert files[0] == tmp_path / "out" / "room.ply"
+    files = export_run(run, "ply", tmp_path / "out" / "room.ply", with_points=True, with_objects=True)
+    assert files == [tmp_path / "out" / n for n in ("room.ply", "room_objects.json", "room_surfels.ply")]
     scene, v = _ply_vertex_fields(files[0])
     assert len(scene.vertices) > 1000 and "class" not in v.dtype.names
     assert not (tmp_path / "out" / "objects").exists()
-    _, pv = _ply_vertex_fields(tmp_path / "out" / "surfels.ply")
+    _, pv = _ply_vertex_fields(tmp_path / "out" / "room_surfels.ply")
     assert "class" not in pv.dtype.names
-    assert json.loads((tmp_path / "out" / "objects.json").read_text())["objects"] == []
+    assert json.loads((tmp_path / "out" / "room_objects.json").read_text())["objects"] == []
     glb = export_run(run, "glb", tmp_path / "glb")[0]
     assert list(trimesh.load(glb, process=False).graph.nodes_geometry) == ["background"]
+    assert_valid_glb(glb)
+
+
+def test_out_file_writes_that_file_only(tmp_path, run_dir):
+    """--out FILE: nothing beside it, even where an objects.json of the user's already sits."""
+    mine = tmp_path / "objects.json"
+    mine.write_text("the user's own file")
+    files = export_run(run_dir, "glb", tmp_path / "desk.glb")
+    assert files == [tmp_path / "desk.glb"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["desk.glb", "objects.json"]
+    assert mine.read_text() == "the user's own file"
+    assert_valid_glb(tmp_path / "desk.glb")
+
+
+def test_side_files_only_when_asked_and_where_named(tmp_path, run_dir):
+    files = export_run(run_dir, "obj", tmp_path / "a" / "desk.obj", with_points=tmp_path / "pts" / "cloud.ply",
+                       with_objects=True)
+    assert files == [tmp_path / "a" / "desk.obj", tmp_path / "a" / "desk_objects.json", tmp_path / "pts" / "cloud.ply"]
+    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["desk.obj", "desk_objects.json"]
+    doc = json.loads((tmp_path / "a" / "desk_objects.json").read_text())
+    assert [o["mesh"]["file"] for o in doc["objects"]] == ["desk.obj", "desk.obj"]
+
+
+def test_folder_receives_the_documented_set(exported):
+    folder, files = exported["ply"]
+    assert sorted(str(p.relative_to(folder)) for p in files) == [
+        "objects.json", "objects/cup_2.ply", "objects/suitcase_1.ply", "scene.ply", "surfels.ply"]
+    folder, files = exported["glb"]
+    assert sorted(p.name for p in files) == ["objects.json", "scene.glb", "surfels.ply"]
+
+
+def test_existing_files_are_never_replaced_without_force(tmp_path, run_dir):
+    target = tmp_path / "desk.glb"
+    target.write_bytes(b"old")
+    with pytest.raises(ExportExistsError, match=r"desk\.glb already exists.*--force"):
+        export_run(run_dir, "glb", target)
+    assert target.read_bytes() == b"old"
+    # A side file that exists stops the export before the scene file is written.
+    (tmp_path / "room_objects.json").write_text("{}")
+    with pytest.raises(ExportExistsError, match="room_objects.json"):
+        export_run(run_dir, "ply", tmp_path / "room.ply", with_objects=True)
+    assert not (tmp_path / "room.ply").exists()
+    # In a folder export a per-object file counts too, and nothing else is written.
+    (tmp_path / "f" / "objects").mkdir(parents=True)
+    (tmp_path / "f" / "objects" / "cup_2.ply").write_text("mine")
+    with pytest.raises(ExportExistsError, match=r"cup_2\.ply"):
+        export_run(run_dir, "ply", tmp_path / "f")
+    assert sorted(p.name for p in (tmp_path / "f").rglob("*")) == ["cup_2.ply", "objects"]
+    # --force replaces.
+    files = export_run(run_dir, "glb", target, force=True)
+    assert files == [target] and target.read_bytes()[:4] == b"glTF"
+    assert_valid_glb(target)
+
+
+def test_cli_refuses_to_overwrite_and_names_the_file(tmp_path, run_dir, capsys):
+    from objectfusion.cli import main
+
+    (tmp_path / "desk.glb").write_bytes(b"old")
+    assert main(["export", str(run_dir), "--format", "glb", "--out", str(tmp_path / "desk.glb")]) == 2
+    err = capsys.readouterr().err
+    assert str(tmp_path / "desk.glb") in err and "--force" in err
 
 
 def test_ball_pivoting_also_exports(tmp_path, run_dir):
@@ -269,3 +353,17 @@ def test_labels_from_the_labellers_channels_when_no_semantic_channels():
     s = SurfelArrays.from_map(m)
     assert s.semantic_class.tolist() == [41, -1, -1]
     assert s.semantic_instance.tolist() == [4, 0, 0]
+
+
+def test_cli_options_that_do_not_apply_are_refused(tmp_path, run_dir, capsys):
+    from objectfusion.cli import main
+
+    assert main(["export", str(run_dir), "--format", "glb", "--up", "z", "--out", str(tmp_path / "a.glb")]) == 2
+    assert "+Y up" in capsys.readouterr().err
+    assert main(["export", str(run_dir), "--format", "ply", "--boxes", "--out", str(tmp_path / "a.ply")]) == 2
+    assert "--boxes" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+    assert main(["export", str(run_dir), "--format", "obj", "--up", "y", "--with-objects",
+                 "--out", str(tmp_path / "a.obj")]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.obj", "a_objects.json"]
+    assert json.loads((tmp_path / "a_objects.json").read_text())["frame"]["up_axis"] == "+Y"
