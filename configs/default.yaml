@@ -28,6 +28,25 @@ dataset:
   # tum_fr1_xyz_250 the ATE is 14.1 mm stamped by depth against 16.6 mm stamped by colour) or
   # "color" (the image the detector sees; what most TUM tools write).
   timestamp: depth
+  # ROS bags: the colour image topic (sensor_msgs/Image or CompressedImage); null = auto-detect
+  # (an image topic named like rgb/color, not like depth/infrared; raw preferred over compressed).
+  rgb_topic: null
+  # ROS bags: the depth image topic (16UC1 millimetres or 32FC1 metres, raw or compressedDepth);
+  # null = auto-detect (an image topic named like depth). Depth must be registered to colour.
+  depth_topic: null
+  # ROS bags: the sensor_msgs/CameraInfo topic for the intrinsics; null = the one sharing the
+  # longest name prefix with the colour topic. dataset.intrinsics (a JSON file) overrides it.
+  camera_info_topic: null
+  # ROS bags: ground truth from /tf (the tf tree down to the images' frame), or a PoseStamped,
+  # PoseWithCovarianceStamped, TransformStamped or Odometry topic whose poses are the camera's
+  # T_wc; null = /tf when the bag has it, else one pose topic named like groundtruth/mocap; "none"
+  # = no ground truth. A robot's odometry is no ground truth: name such topics explicitly.
+  pose_topic: null
+  # ROS bags with /tf: the frame whose pose is the camera's; null = the colour images' frame_id.
+  camera_frame: null
+  # ROS bags with /tf: the world frame of the ground truth; null = the root of the camera's tf
+  # chain.
+  world_frame: null
   # Seed of generated (synthetic:NAME) sequences.
   seed: 0
   # Generated sequences: render with the depth noise model.

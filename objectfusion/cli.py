@@ -47,6 +47,8 @@ def _cmd_info(args: argparse.Namespace) -> int:
     print(f"depth scale  {info['depth_scale']} per metre")
     gt = info["ground_truth_poses"]
     print(f"ground truth {'yes' if gt else 'no'} ({gt} of {info['frames']} frames have a pose)")
+    for name, topic in info.get("topics", {}).items():
+        print(f"topic        {name}: {topic or '-'}")
     return 0
 
 
@@ -160,8 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_synth)
 
     p = sub.add_parser("info", help="describe a dataset", description="Print a dataset's layout, frames, "
-                                                                       "resolution, intrinsics and ground truth.")
-    p.add_argument("dataset", help="dataset folder or synthetic:NAME")
+                                                                       "resolution, intrinsics and ground truth "
+                                                                       "(and a bag's topics).")
+    p.add_argument("dataset", help="dataset folder, ROS bag or synthetic:NAME")
     p.add_argument("--intrinsics", default=None, help="JSON intrinsics file overriding the dataset's")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=_cmd_info)
@@ -170,7 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Track and map a dataset, detect and fuse objects, label the map, and write "
                                    "trajectory.txt, map.surfels, summary.json, config.yaml, detections.jsonl, "
                                    "objects.json and segmentation/ to the output folder.")
-    p.add_argument("dataset", help="dataset folder or synthetic:NAME")
+    p.add_argument("dataset", help="dataset folder, ROS bag or synthetic:NAME")
     p.add_argument("--out", required=True, help="output folder")
     _add_run_options(p)
     p.add_argument("--detector", default=None,

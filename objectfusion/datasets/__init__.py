@@ -5,15 +5,18 @@ Layouts, detected from the folder (see the README for each):
 - ``icl``: ICL-NUIM in TUM layout (depth-first associations, fy = -480 calibration);
 - ``7scenes``: Microsoft 7-Scenes sequence folder (frame-XXXXXX.color/.depth/.pose);
 - ``plain``: color/ + depth/ + camera.json [+ poses.txt];
+- ``rosbag``: a ROS1 ``.bag``, a ROS2 bag folder, ``.db3`` or ``.mcap`` (colour, depth and
+  CameraInfo topics, ground truth from /tf or a pose topic; see :mod:`objectfusion.datasets.rosbag`);
 - ``synthetic:NAME``: a generated scene (single, multi, occlusion, moving), rendered on the fly.
 
 Intrinsics, first match wins: ``config.intrinsics`` (a JSON file) > ``camera.json`` or
-``intrinsics.json`` in the folder > a preset from the layout or folder name (TUM fr1/fr2/fr3,
-ICL-NUIM, 7-Scenes). No match is an error.
+``intrinsics.json`` in the folder (a bag's CameraInfo) > a preset from the layout or folder name
+(TUM fr1/fr2/fr3, ICL-NUIM, 7-Scenes). No match is an error.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from objectfusion.datasets import intrinsics as intr_mod
@@ -21,6 +24,7 @@ from objectfusion.datasets.base import Dataset, DatasetConfig, FrameSource
 from objectfusion.datasets.errors import DatasetError
 from objectfusion.datasets.images import check_same_size, read_color, read_depth
 from objectfusion.datasets.plain import is_plain, list_plain_frames
+from objectfusion.datasets.rosbag import is_bag, open_bag
 from objectfusion.datasets.sevenscenes import DEPTH_SCALE as SEVEN_SCENES_DEPTH_SCALE
 from objectfusion.datasets.sevenscenes import INVALID_DEPTH as SEVEN_SCENES_INVALID
 from objectfusion.datasets.sevenscenes import is_sevenscenes, list_sevenscenes_frames
@@ -28,7 +32,7 @@ from objectfusion.datasets.tum import associations_are_depth_first, list_tum_fra
 
 __all__ = ["Dataset", "DatasetConfig", "DatasetError", "FrameSource", "open_dataset", "detect_layout", "LAYOUTS"]
 
-LAYOUTS = ("tum", "icl", "7scenes", "plain", "synthetic")
+LAYOUTS = ("tum", "icl", "7scenes", "plain", "rosbag", "synthetic")
 SYNTHETIC_PREFIX = "synthetic:"
 TUM_DEPTH_SCALE = 5000.0
 _ICL_NAME_HINTS = ("icl", "living_room", "livingroom", "office_room", "_frei_png")
@@ -37,9 +41,11 @@ _ICL_NAME_HINTS = ("icl", "living_room", "livingroom", "office_room", "_frei_png
 def detect_layout(path: Path) -> str:
     """Name of the layout of a dataset folder; raises DatasetError listing what was looked for."""
     if not path.exists():
-        raise DatasetError(f"{path}: dataset not found (expected a folder, or synthetic:NAME)")
+        raise DatasetError(f"{path}: dataset not found (expected a folder, a ROS bag, or synthetic:NAME)")
+    if is_bag(path):
+        return "rosbag"
     if not path.is_dir():
-        raise DatasetError(f"{path}: expected a dataset folder, got a file")
+        raise DatasetError(f"{path}: expected a dataset folder or a ROS bag (.bag, .db3, .mcap), got a file")
     if (path / "associations.txt").is_file() or (path / "rgb.txt").is_file():
         name = path.resolve().name.lower()
         if associations_are_depth_first(path) or any(h in name for h in _ICL_NAME_HINTS):
@@ -119,13 +125,23 @@ def _open_synthetic(spec: str, config: DatasetConfig) -> Dataset:
     return ds
 
 
+def _open_rosbag(path: Path, config: DatasetConfig) -> Dataset:
+    bag = open_bag(path, config)
+    ds = Dataset(layout="rosbag", path=str(path), intrinsics=bag.intrinsics, depth_scale=bag.depth_scale,
+                 sources=bag.sources, load_pixels=bag.load, config=config, intrinsics_source=bag.intrinsics_source,
+                 details={"topics": dataclasses.asdict(bag.topics)})
+    return ds
+
+
 def open_dataset(spec: str | Path, config: DatasetConfig | None = None) -> Dataset:
-    """Open a dataset folder (layout auto-detected) or ``synthetic:NAME``."""
+    """Open a dataset folder or ROS bag (layout auto-detected) or ``synthetic:NAME``."""
     config = config or DatasetConfig()
     if isinstance(spec, str) and spec.startswith(SYNTHETIC_PREFIX):
         return _open_synthetic(spec, config)
     path = Path(spec)
     layout = detect_layout(path)
+    if layout == "rosbag":
+        return _open_rosbag(path, config)
     camera = _camera_for(path, layout, config)
     if layout in ("tum", "icl"):
         sources = list_tum_frames(path, config.timestamp)

@@ -48,6 +48,24 @@ class DatasetConfig:
     # on tum_fr1_xyz_250 the ATE is 14.1 mm stamped by depth against 16.6 mm stamped by colour) or
     # "color" (the image the detector sees; what most TUM tools write).
     timestamp: Literal["depth", "color"] = "depth"
+    # ROS bags: the colour image topic (sensor_msgs/Image or CompressedImage); null = auto-detect
+    # (an image topic named like rgb/color, not like depth/infrared; raw preferred over compressed).
+    rgb_topic: Optional[str] = None
+    # ROS bags: the depth image topic (16UC1 millimetres or 32FC1 metres, raw or compressedDepth);
+    # null = auto-detect (an image topic named like depth). Depth must be registered to colour.
+    depth_topic: Optional[str] = None
+    # ROS bags: the sensor_msgs/CameraInfo topic for the intrinsics; null = the one sharing the
+    # longest name prefix with the colour topic. dataset.intrinsics (a JSON file) overrides it.
+    camera_info_topic: Optional[str] = None
+    # ROS bags: ground truth from /tf (the tf tree down to the images' frame), or a PoseStamped,
+    # PoseWithCovarianceStamped, TransformStamped or Odometry topic whose poses are the camera's
+    # T_wc; null = /tf when the bag has it, else one pose topic named like groundtruth/mocap;
+    # "none" = no ground truth. A robot's odometry is no ground truth: name such topics explicitly.
+    pose_topic: Optional[str] = None
+    # ROS bags with /tf: the frame whose pose is the camera's; null = the colour images' frame_id.
+    camera_frame: Optional[str] = None
+    # ROS bags with /tf: the world frame of the ground truth; null = the root of the camera's tf chain.
+    world_frame: Optional[str] = None
     # Seed of generated (synthetic:NAME) sequences.
     seed: int = 0
     # Generated sequences: render with the depth noise model.
@@ -93,6 +111,8 @@ class Dataset:
     config: DatasetConfig = field(default_factory=DatasetConfig)
     intrinsics_source: str = ""
     skipped: list[tuple[int, str]] = field(default_factory=list)
+    # Layout-specific facts for ``describe()`` (a bag's topics), JSON-safe.
+    details: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         c = self.config
@@ -167,4 +187,5 @@ class Dataset:
             "depth_scale": self.depth_scale,
             "ground_truth_poses": sum(s.gt_pose is not None for s in self._selected),
             "duration_s": float(self.timestamps[-1] - self.timestamps[0]) if len(self) > 1 else 0.0,
+            **self.details,
         }

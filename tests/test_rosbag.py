@@ -1,0 +1,173 @@
+"""ROS bag layout: bags written from the TUM sample's first frames read back as the folder reader
+reads the folder (same pixels, intrinsics, stamps and poses), plus topic selection and errors."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+pytest.importorskip("rosbags")
+
+from surfels.camera import Intrinsics
+from surfels.trajectory import pose_from_tum, read_tum_trajectory
+
+from objectfusion.cli import main
+from objectfusion.datasets import DatasetConfig, DatasetError, detect_layout, open_dataset
+from objectfusion.datasets.ros_images import decode_depth
+
+from rosbag_layouts import BagFrame, write_bag
+
+N = 8
+
+
+def _tum_frames(folder, n=N):
+    rows = [line.split() for line in (folder / "associations.txt").read_text().splitlines()
+            if line.strip() and not line.startswith("#")][:n]
+    frames = []
+    for t_c, c, t_d, d in rows:
+        color = cv2.cvtColor(cv2.imread(str(folder / c), cv2.IMREAD_UNCHANGED), cv2.COLOR_BGR2RGB)
+        frames.append(BagFrame(color, cv2.imread(str(folder / d), cv2.IMREAD_UNCHANGED), float(t_c), float(t_d)))
+    return frames
+
+
+def _tum_intrinsics(folder):
+    cam = json.loads((folder / "camera.json").read_text())
+    return Intrinsics(cam["width"], cam["height"], cam["fx"], cam["fy"], cam["cx"], cam["cy"])
+
+
+def _gt_near(folder, frames):
+    t, T = read_tum_trajectory(folder / "groundtruth.txt")
+    lo, hi = frames[0].t_color - 0.2, frames[-1].t_color + 0.2
+    keep = (t > lo) & (t < hi)
+    return t[keep], T[keep]
+
+
+def _assert_same_frames(bag_ds, folder_ds, pose_atol=1e-9):
+    assert len(bag_ds) == len(folder_ds) == N
+    np.testing.assert_allclose(bag_ds.timestamps, folder_ds.timestamps, rtol=0, atol=1e-6)
+    assert bag_ds.intrinsics == folder_ds.intrinsics
+    for i in range(N):
+        b, f = bag_ds[i], folder_ds[i]
+        assert b.color.dtype == np.uint8 and b.depth.dtype == np.float32
+        np.testing.assert_array_equal(b.color, f.color)
+        np.testing.assert_array_equal(b.depth, f.depth)  # bit-identical metres, holes = 0
+        assert f.gt_pose is not None
+        np.testing.assert_allclose(b.gt_pose, f.gt_pose, rtol=0, atol=pose_atol)
+
+
+@pytest.fixture(scope="module")
+def tum_bag_inputs(tum_sample):
+    frames = _tum_frames(tum_sample)
+    return frames, _tum_intrinsics(tum_sample), _gt_near(tum_sample, frames)
+
+
+@pytest.fixture(scope="module")
+def folder_ds(tum_sample):
+    return open_dataset(tum_sample, DatasetConfig(max_frames=N))
+
+
+def test_ros1_bag_with_float_depth_and_tf_reads_as_the_folder(tmp_path, tum_sample, tum_bag_inputs, folder_ds):
+    frames, intr, gt = tum_bag_inputs
+    # The TUM bags' own layout: 32FC1 metres on /camera/depth/image, mocap on /tf as
+    # /world -> /kinect (moving) -> camera optical frame (fixed mount, republished on /tf).
+    mount = pose_from_tum(np.array([0.01, -0.02, 0.03, 0.5, -0.5, 0.5, -0.5]))
+    bag = write_bag(tmp_path / "fr1.bag", frames, intr, depth="32FC1", poses=gt, pose="tf", static=mount)
+    assert detect_layout(bag) == "rosbag"
+    ds = open_dataset(bag)
+    assert ds.layout == "rosbag" and ds.depth_scale == 1000.0
+    assert ds.describe()["topics"] == {"rgb": "/camera/rgb/image_color", "depth": "/camera/depth/image",
+                                       "camera_info": "/camera/rgb/camera_info", "pose": "/tf"}
+    # Interpolating world->kinect and then applying the mount differs from interpolating the
+    # composed pose only at second order in the 10 ms rotation steps: < 1 micrometre.
+    _assert_same_frames(ds, folder_ds, pose_atol=1e-6)
+
+
+def test_ros1_bag_compressed_images_with_intrinsics_file(tmp_path, tum_sample, tum_bag_inputs, folder_ds):
+    frames, intr, gt = tum_bag_inputs
+    bag = write_bag(tmp_path / "c.bag", frames, intr, compressed=True, color="rgb8", poses=gt, pose="pose")
+    # 16-bit depth in TUM's units (5000 per metre): the intrinsics file's depth_scale applies.
+    ds = open_dataset(bag, DatasetConfig(intrinsics=str(tum_sample / "camera.json")))
+    assert ds.depth_scale == 5000.0
+    assert ds.describe()["topics"]["rgb"] == "/camera/rgb/image_color/compressed"
+    _assert_same_frames(ds, folder_ds)
+
+
+@pytest.mark.parametrize("storage,pose", [("sqlite3", "pose"), ("mcap", "odometry")])
+def test_ros2_bags_read_as_the_folder(tmp_path, tum_sample, tum_bag_inputs, folder_ds, storage, pose):
+    frames, intr, gt = tum_bag_inputs
+    bag = write_bag(tmp_path / f"ros2_{storage}", frames, intr, depth="16UC1", color="bgr8", poses=gt, pose=pose,
+                    storage=storage)
+    config = DatasetConfig(intrinsics=str(tum_sample / "camera.json"), pose_topic="/groundtruth")
+    _assert_same_frames(open_dataset(bag, config), folder_ds)
+    # The storage file alone opens too, and the named ground-truth topic is found without --set.
+    single = next(p for p in bag.iterdir() if p.suffix in (".db3", ".mcap"))
+    ds = open_dataset(single, DatasetConfig(intrinsics=str(tum_sample / "camera.json")))
+    assert ds.describe()["topics"]["pose"] == "/groundtruth"
+    assert ds.has_ground_truth
+
+
+def test_bag_depth_first_stamping_and_selection(tmp_path, tum_sample, tum_bag_inputs):
+    frames, intr, gt = tum_bag_inputs
+    bag = write_bag(tmp_path / "s.bag", frames, intr, poses=gt)
+    by_color = open_dataset(bag, DatasetConfig(timestamp="color", start=2, stride=2))
+    np.testing.assert_allclose(by_color.timestamps, [f.t_color for f in frames[2::2]], atol=1e-6)
+    folder = open_dataset(tum_sample, DatasetConfig(timestamp="color", start=2, stride=2, max_frames=3))
+    np.testing.assert_array_equal(by_color[1].depth, folder[1].depth)
+
+
+def test_topic_overrides_and_errors(tmp_path, tum_bag_inputs):
+    frames, intr, _ = tum_bag_inputs
+    topics = {"rgb": "/cam_a/image", "depth": "/cam_a/depth_registered", "info": "/cam_a/info",
+              "depth_info": "/cam_b/info"}
+    bag = write_bag(tmp_path / "o.bag", frames[:3], intr, topics=topics)
+    # "/cam_a/image" is not named like colour but it is the only non-depth image topic.
+    ds = open_dataset(bag)
+    assert ds.describe()["topics"] == {"rgb": "/cam_a/image", "depth": "/cam_a/depth_registered",
+                                       "camera_info": "/cam_a/info", "pose": None}
+    assert not ds.has_ground_truth
+    with pytest.raises(DatasetError, match=r"o\.bag: dataset.rgb_topic '/nope' is not in the bag"):
+        open_dataset(bag, DatasetConfig(rgb_topic="/nope"))
+    with pytest.raises(DatasetError, match="dataset.rgb_topic '/cam_a/info' has type sensor_msgs/msg/CameraInfo"):
+        open_dataset(bag, DatasetConfig(rgb_topic="/cam_a/info"))
+    # The decoy camera info (doubled focal lengths) is taken only when named.
+    ds = open_dataset(bag, DatasetConfig(camera_info_topic="/cam_b/info"))
+    assert ds.intrinsics.fx == pytest.approx(2 * intr.fx)
+    two = write_bag(tmp_path / "two.bag", frames[:2], intr, topics={"rgb": "/a/rgb/image", "depth": "/a/depth/image"})
+    # Colour at 1 s, its depth 60 ms later: nothing pairs.
+    write_bag(tmp_path / "far.bag", [BagFrame(frames[0].color, frames[0].depth_raw, 1.0, 1.06)], intr)
+    with pytest.raises(DatasetError, match=r"far\.bag: no colour/depth pairs within 20 ms between /camera/rgb/image_color"):
+        open_dataset(tmp_path / "far.bag")
+    assert len(open_dataset(two)) == 2
+    (tmp_path / "broken.bag").write_bytes(b"#ROSBAG V2.0\n garbage")
+    with pytest.raises(DatasetError, match=r"broken\.bag: cannot open the ROS bag"):
+        open_dataset(tmp_path / "broken.bag")
+
+
+def test_depth_decoding_rules():
+    class Msg:
+        pass
+
+    m = Msg()
+    raw = np.array([[0, 1000], [2500, 65535]], dtype=">u2")
+    m.height, m.width, m.step, m.encoding, m.is_bigendian, m.data = 2, 2, 4, "16UC1", 1, raw.view(np.uint8).ravel()
+    np.testing.assert_array_equal(decode_depth(m, "sensor_msgs/msg/Image", 1000.0, "x"),
+                                  np.array([[0, 1.0], [2.5, 65.535]], dtype=np.float32))
+    f = np.array([[np.nan, 1.5], [-1.0, np.inf]], dtype="<f4")
+    m.encoding, m.is_bigendian, m.step, m.data = "32FC1", 0, 8, f.view(np.uint8).ravel()
+    np.testing.assert_array_equal(decode_depth(m, "sensor_msgs/msg/Image", 1000.0, "x"), [[0, 1.5], [0, 0]])
+    m.encoding = "8UC1"
+    with pytest.raises(DatasetError, match="depth encoding '8UC1' is not supported"):
+        decode_depth(m, "sensor_msgs/msg/Image", 1000.0, "bag: /d at 1.0 s")
+
+
+def test_info_command_on_a_bag(tmp_path, tum_bag_inputs, capsys):
+    frames, intr, gt = tum_bag_inputs
+    bag = write_bag(tmp_path / "i.bag", frames[:4], intr, poses=gt, pose="tf")
+    assert main(["info", str(bag), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["layout"] == "rosbag" and info["frames"] == 4 and info["ground_truth_poses"] == 4
+    assert info["topics"]["depth"] == "/camera/depth/image"
+    assert main(["info", str(tmp_path / "missing.bag")]) == 2
