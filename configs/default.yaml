@@ -531,3 +531,15 @@ output:
   save_map: true
   # Show a progress bar on the terminal.
   progress: true
+
+# Resources per recording for ``objectfusion batch``.
+batch:
+  # CPU cores one recording uses: its torch/OpenCV thread count, and the Ray task's num_cpus (the
+  # Ray scheduler runs as many recordings per node at once as its cores allow). null = the
+  # machine's cores divided by --workers for local workers, 1 for Ray tasks.
+  cpus_per_recording: null
+  # GPUs one Ray task reserves (e.g. 0.5 lets two recordings share a GPU); 0 = CPU only. Local
+  # workers ignore it and use the device the slam/detection sections name.
+  gpus_per_recording: 0.0
+  # --ray auto: the local Ray instance's CPU count; null = all cores of this machine.
+  ray_num_cpus: null

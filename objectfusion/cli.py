@@ -84,6 +84,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_batch(args: argparse.Namespace) -> int:
+    from objectfusion.batch.driver import run_batch
+    from objectfusion.batch.report import REPORT_CSV, REPORT_HTML
+
+    config = _load_config(args)
+    result = run_batch(args.specs, args.out, config, workers=args.workers, ray=args.ray, progress=not args.quiet)
+    done = len(result.rows) - len(result.failed)
+    print(f"{done} of {len(result.rows)} recordings complete ({len(result.skipped)} already were), "
+          f"report: {Path(args.out) / REPORT_HTML} and {REPORT_CSV}")
+    for row in result.failed:
+        print(f"failed: {row['name']} ({row['spec']}): {row['error']}", file=sys.stderr)
+    return 1 if result.failed else 0
+
+
 def _cmd_eval_ate(args: argparse.Namespace) -> int:
     from surfels.evaluation import evaluate_trajectories
 
@@ -185,6 +199,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=8080, help="viewer port with --view (default 8080)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("batch", help="run many recordings in parallel (local workers or Ray) with one report",
+                       description="Run every recording (dataset folders, ROS bags, synthetic:NAME, or text files "
+                                   "listing them one per line) into its own run folder under --out, on local worker "
+                                   "processes or Ray, and write report.csv and report.html. Recordings already "
+                                   "complete are skipped; a failing recording is reported and the others go on. "
+                                   "Exit status 1 when any recording failed.")
+    p.add_argument("specs", nargs="+", metavar="SPEC", help="dataset folder, ROS bag, synthetic:NAME, or a .txt/.list file of them")
+    p.add_argument("--out", required=True, help="output folder (one run folder per recording, plus the report)")
+    p.add_argument("--workers", type=int, default=1, help="local worker processes at once (default 1)")
+    p.add_argument("--ray", default=None, metavar="auto|ADDRESS",
+                   help="run on Ray: 'auto' starts a local Ray instance, ADDRESS joins a cluster (pip install 'objectfusion[ray]')")
+    _add_run_options(p)
+    p.add_argument("--detector", default=None, help="detector for every recording (as for run)")
+    p.add_argument("--frames", type=int, default=None, help="process at most N frames of each recording")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_batch)
 
     p = sub.add_parser("eval", help="evaluate trajectories and runs against ground truth")
     esub = p.add_subparsers(dest="eval_command", required=True, metavar="WHAT")

@@ -12,7 +12,7 @@ import pytest
 from objectfusion.cli import build_parser, main
 from surfels.trajectory import write_tum_trajectory
 
-COMMANDS = [["synth"], ["info"], ["run"], ["eval"], ["eval", "ate"], ["eval", "run"], ["view"], ["export"], ["demo"]]
+COMMANDS = [["synth"], ["info"], ["run"], ["batch"], ["eval"], ["eval", "ate"], ["eval", "run"], ["view"], ["export"], ["demo"]]
 
 
 @pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c))

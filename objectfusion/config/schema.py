@@ -15,6 +15,7 @@ from surfels.config import SLAMConfig
 
 from objectfusion.config import yaml_io
 from objectfusion.baselines.config import GrabCutConfig
+from objectfusion.batch.config import BatchConfig
 from objectfusion.datasets.base import DatasetConfig
 from objectfusion.labelling.config import LabellingConfig, SegmentationConfig
 from objectfusion.targets.config import TargetMapConfig
@@ -42,6 +43,7 @@ class RunConfig:
     segmentation: SegmentationConfig = field(default_factory=SegmentationConfig)
     grabcut: GrabCutConfig = field(default_factory=GrabCutConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
+    batch: BatchConfig = field(default_factory=BatchConfig)
 
 
 def load_run_config(files: list[str | Path] = (), overrides: list[str] = ()) -> RunConfig:
