@@ -120,13 +120,12 @@ def test_batch_command_line(tmp_path, capsys):
 @pytest.mark.slow
 def test_batch_on_a_local_ray_instance(tmp_path):
     ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    try:
-        specs = ["synthetic:single", "synthetic:multi"]
-        config = _config(**{"batch.cpus_per_recording": 1})
-        result = run_batch(specs, tmp_path / "ray", config, ray="auto", progress=False)
-    finally:
-        ray.shutdown()
+    # --ray auto with batch.ray_num_cpus=2: the batch starts a local Ray instance of 2 CPUs, runs
+    # one task per recording on it, and shuts it down.
+    specs = ["synthetic:single", "synthetic:multi"]
+    config = _config(**{"batch.ray_num_cpus": 2, "batch.cpus_per_recording": 1})
+    result = run_batch(specs, tmp_path / "ray", config, ray="auto", progress=False)
+    assert not ray.is_initialized()
     assert [r["status"] for r in result.rows] == ["complete", "complete"]
     for name in ("synthetic-single", "synthetic-multi"):
         summary = json.loads((tmp_path / "ray" / name / "summary.json").read_text())
