@@ -167,3 +167,51 @@ def write_bag(path: Path, frames: list[BagFrame], intr: Intrinsics, *, depth_sca
         for t, topic, msg, msgtype in messages:
             writer.write(conns[topic], t, ser(msg, msgtype))
     return path
+
+
+def write_realsense_bag(path: Path, colors: list[np.ndarray], depths_raw: list[np.ndarray], stamps: list[float],
+                        color_intr: Intrinsics, depth_intr: Intrinsics, T_color_ref: np.ndarray,
+                        depth_units: float = 0.001) -> Path:
+    """A ROS1 bag in librealsense's recording layout: depth (mono16, ``depth_units`` metres per unit)
+    in its own camera on sensor 0 (the extrinsics reference), colour (rgb8) on sensor 1 with its
+    extrinsics ``T_color_ref`` (reference -> colour) on ``.../Color_0/tf/0``, both camera infos and
+    the Depth Units option; plus an infrared stream the reader must not take for colour."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    Image, Info = ts.types["sensor_msgs/msg/Image"], ts.types["sensor_msgs/msg/CameraInfo"]
+    roi = ts.types["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+    dev = "/device_0"
+    depth_s, color_s, ir_s = f"{dev}/sensor_0/Depth_0", f"{dev}/sensor_1/Color_0", f"{dev}/sensor_0/Infrared_1"
+
+    def info(intr, t):
+        K = np.array([intr.fx, 0, intr.cx, 0, intr.fy, intr.cy, 0, 0, 1], dtype=np.float64)
+        return Info(header=_header(ts, True, t, ""), height=intr.height, width=intr.width, distortion_model="Brown Conrady",
+                    D=np.zeros(5), K=K, R=np.zeros(9), P=np.zeros(12), binning_x=0, binning_y=0, roi=roi)
+
+    def image(arr, enc, t, bpp):
+        h, w = arr.shape[:2]
+        return Image(header=_header(ts, True, t, "0"), height=h, width=w, encoding=enc, is_bigendian=0, step=w * bpp,
+                     data=np.ascontiguousarray(arr).view(np.uint8).ravel())
+
+    v = pose_to_tum(T_color_ref)
+    Q, V = ts.types["geometry_msgs/msg/Quaternion"], ts.types["geometry_msgs/msg/Vector3"]
+    tf = ts.types["geometry_msgs/msg/Transform"](translation=V(*[float(x) for x in v[:3]]), rotation=Q(*[float(x) for x in v[3:]]))
+    msgs = [(0.0, f"{depth_s}/info/camera_info", info(depth_intr, 0.0)),
+            (0.0, f"{color_s}/info/camera_info", info(color_intr, 0.0)),
+            (0.0, f"{ir_s}/info/camera_info", info(depth_intr, 0.0)),
+            (0.0, f"{color_s}/tf/0", tf),
+            (0.0, f"{dev}/sensor_0/option/Depth Units/value", ts.types["std_msgs/msg/Float32"](data=depth_units))]
+    for c, d, t in zip(colors, depths_raw, stamps):
+        msgs.append((t, f"{color_s}/image/data", image(c, "rgb8", t, 3)))
+        msgs.append((t + 0.002, f"{depth_s}/image/data", image(d.astype("<u2"), "mono16", t + 0.002, 2)))
+        msgs.append((t + 0.002, f"{ir_s}/image/data", image((d // 256).astype(np.uint8), "mono8", t + 0.002, 1)))
+    msgs.sort(key=lambda m: m[0])
+    with Writer(path) as w:
+        conns = {}
+        for t, topic, msg in msgs:
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, msg.__msgtype__, typestore=ts)
+            w.write(conns[topic], _ns(t + 1.0), ts.serialize_ros1(msg, msg.__msgtype__))
+    return path

@@ -171,3 +171,32 @@ def test_info_command_on_a_bag(tmp_path, tum_bag_inputs, capsys):
     assert info["layout"] == "rosbag" and info["frames"] == 4 and info["ground_truth_poses"] == 4
     assert info["topics"]["depth"] == "/camera/depth/image"
     assert main(["info", str(tmp_path / "missing.bag")]) == 2
+
+
+def test_realsense_recording_units_and_depth_registered_to_colour(tmp_path):
+    from rosbag_layouts import write_realsense_bag
+
+    intr = Intrinsics(64, 48, 50.0, 50.0, 32.0, 24.0)
+    # Depth camera: a wall at 2 m with a 10x10 px square at 1 m (rows and columns 20..29), in
+    # 0.5 mm units. The colour camera sits 8 cm to the depth camera's left (x_color = x_depth + 0.08),
+    # so a point at depth z moves fx * 0.08 / z pixels right: the square 4 px, the wall 2 px.
+    raw = np.full((48, 64), 4000, np.uint16)
+    raw[20:30, 20:30] = 2000
+    T_color_ref = np.eye(4)
+    T_color_ref[0, 3] = 0.08
+    color = np.random.default_rng(0).integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    bag = write_realsense_bag(tmp_path / "rs.bag", [color, color], [raw, raw], [10.0, 10.033], intr, intr, T_color_ref,
+                              depth_units=0.0005)
+    ds = open_dataset(bag)
+    assert ds.describe()["topics"] == {"rgb": "/device_0/sensor_1/Color_0/image/data",
+                                       "depth": "/device_0/sensor_0/Depth_0/image/data",
+                                       "camera_info": "/device_0/sensor_1/Color_0/info/camera_info", "pose": None}
+    assert ds.depth_scale == 2000.0 and len(ds) == 2
+    np.testing.assert_allclose(ds.timestamps, [10.002, 10.035], atol=1e-6)  # stamped by depth
+    f = ds[1]
+    np.testing.assert_array_equal(f.color, color)
+    d = f.depth
+    assert (d[20:30, 24:34] == 1.0).all()  # the square, shifted 4 px
+    assert (d[20:30, 22:24] == 0).all()  # the wall behind the square's old place is hidden from depth
+    assert (d[:, :2] == 0).all()  # no depth pixel lands left of column 2
+    assert (d[:20, 2:] == 2.0).all() and (d[20:30, 34:] == 2.0).all()

@@ -1,7 +1,7 @@
 """Decoding ROS image messages (deserialised by ``rosbags``) into the project's image conventions.
 
 - Colour: ``sensor_msgs/Image`` with encoding rgb8, bgr8, rgba8, bgra8, mono8 (8UC1/8UC3/8UC4 are
-  read as OpenCV's mono/BGR/BGRA, as cv_bridge does), or ``sensor_msgs/CompressedImage`` (JPEG/PNG)
+  read as OpenCV's mono/BGR/BGRA, as cv_bridge does), yuv422/uyvy or yuyv, or ``sensor_msgs/CompressedImage`` (JPEG/PNG)
   -> HxWx3 uint8 RGB.
 - Depth: ``sensor_msgs/Image`` 16UC1 (mono16) in stored units (millimetres by REP 118, i.e.
   ``depth_scale`` 1000 per metre) or 32FC1 in metres; ``CompressedImage`` from image_transport's
@@ -34,6 +34,11 @@ _COLOR_ENCODINGS = {
     "8uc4": (4, cv2.COLOR_BGRA2RGB),
     "mono8": (1, cv2.COLOR_GRAY2RGB),
     "8uc1": (1, cv2.COLOR_GRAY2RGB),
+    # YUV 4:2:2 with 2 bytes per pixel: ROS's "yuv422" is UYVY; RealSense also records YUYV.
+    "yuv422": (2, cv2.COLOR_YUV2RGB_UYVY),
+    "uyvy": (2, cv2.COLOR_YUV2RGB_UYVY),
+    "yuyv": (2, cv2.COLOR_YUV2RGB_YUYV),
+    "yuv422_yuy2": (2, cv2.COLOR_YUV2RGB_YUYV),
 }
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 # image_transport's compressedDepth header: int32 format, then float32 depthQuantA, depthQuantB.

@@ -12,11 +12,21 @@
   is asked for, by reading that one message back through the bag's index.
 - Intrinsics: ``dataset.intrinsics`` (a JSON file) > the first CameraInfo message (K, width,
   height). 16-bit depth is millimetres (REP 118) unless that JSON file gives a ``depth_scale``.
+- RealSense recordings (librealsense's ROS1 bags: ``/device_0/sensor_S/Color_0/image/data``,
+  ``.../Depth_0/image/data``, ``.../info/camera_info``, ``/device_0/sensor_S/option/Depth Units/value``
+  and the streams' extrinsics ``.../tf/R``): the depth units come from the Depth Units option, and
+  depth, which a RealSense records in its own camera, is re-projected into the colour camera
+  (:mod:`objectfusion.datasets.depth_registration`) with the two streams' intrinsics and
+  extrinsics. librealsense writes a stream's extrinsics as the transform from its reference stream
+  into the stream (``device::get_extrinsics`` fetches reference -> stream), so
+  ``T_color_depth = T_color_ref @ inv(T_depth_ref)``; a stream without one is the reference.
 """
 
 from __future__ import annotations
 
+import json
 import os
+import re
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,9 +37,10 @@ from surfels.camera import Intrinsics
 
 from objectfusion.datasets import intrinsics as intr_mod
 from objectfusion.datasets.base import DatasetConfig, FrameSource
+from objectfusion.datasets.depth_registration import DepthRegistration
 from objectfusion.datasets.errors import DatasetError
 from objectfusion.datasets.ros_images import COMPRESSED_TYPE, IMAGE_TYPES, decode_color, decode_depth
-from objectfusion.datasets.ros_poses import POSE_TYPES, TF_TYPES, TfTree, pose_message, stamp_seconds
+from objectfusion.datasets.ros_poses import POSE_TYPES, TF_TYPES, TfTree, pose_message, stamp_seconds, transform_matrix
 from objectfusion.datasets.tum import MAX_ASSOCIATION_DT, associate_by_time, poses_at
 
 BAG_SUFFIXES = (".bag", ".db3", ".mcap")
@@ -43,6 +54,10 @@ _NOT_COLOR_HINTS = ("depth", "infrared", "/ir", "_ir", "mono", "fisheye", "confi
 _GT_HINTS = ("groundtruth", "ground_truth", "gt", "mocap", "vicon", "optitrack")
 TF_TOPICS = ("/tf", "tf")
 TF_STATIC_TOPICS = ("/tf_static", "tf_static")
+# librealsense's recordings: /device_D/sensor_S/<Stream>_<index>/image/data.
+_REALSENSE_IMAGE = re.compile(r"^(/device_\d+/sensor_\d+)/[A-Za-z]+_\d+/image/data$")
+TRANSFORM_TYPE = "geometry_msgs/msg/Transform"
+FLOAT32_TYPE = "std_msgs/msg/Float32"
 
 
 def is_bag(path: Path) -> bool:
@@ -209,21 +224,67 @@ def _index_images(bag: BagFile, topic: str) -> tuple[np.ndarray, list[_MessageRe
     return np.array(stamps), refs, frame_id
 
 
-def _camera(bag: BagFile, topics: BagTopics, config: DatasetConfig) -> tuple[Intrinsics, float, str]:
+def _intrinsics_from_info(msg, where: str) -> Intrinsics:
+    K = np.asarray(msg.K if hasattr(msg, "K") else msg.k, dtype=np.float64).reshape(3, 3)
+    try:
+        return Intrinsics(int(msg.width), int(msg.height), float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
+    except ValueError as exc:
+        raise DatasetError(f"{where}: {exc}") from None
+
+
+def _first(bag: BagFile, topic: str):
+    for msg, _, _ in bag.iter_messages(topic):
+        return msg
+    raise DatasetError(f"{bag.path}: topic {topic} has no messages")
+
+
+def _camera(bag: BagFile, topics: BagTopics, config: DatasetConfig) -> tuple[Intrinsics, float | None, str]:
+    """Colour intrinsics, the depth scale of a JSON intrinsics file (None: the bag's), and the source."""
     if config.intrinsics:
         model = intr_mod.read_intrinsics_file(Path(config.intrinsics), ROS_DEPTH_SCALE)
-        return model.intrinsics, model.depth_scale, model.source
+        # Only a depth_scale the file states overrides the bag's own (e.g. RealSense's units).
+        stated = "depth_scale" in json.loads(Path(config.intrinsics).read_text())
+        return model.intrinsics, model.depth_scale if stated else None, model.source
     if topics.camera_info is None:
         raise DatasetError(f"{bag.path}: no sensor_msgs/CameraInfo topic; name one with --set "
                            "dataset.camera_info_topic=TOPIC or pass --intrinsics FILE")
-    for msg, _, _ in bag.iter_messages(topics.camera_info):
-        K = np.asarray(msg.K if hasattr(msg, "K") else msg.k, dtype=np.float64).reshape(3, 3)
-        try:
-            intr = Intrinsics(int(msg.width), int(msg.height), float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
-        except ValueError as exc:
-            raise DatasetError(f"{bag.path}: {topics.camera_info}: {exc}") from None
-        return intr, ROS_DEPTH_SCALE, f"{bag.path}:{topics.camera_info}"
-    raise DatasetError(f"{bag.path}: camera info topic {topics.camera_info} has no messages")
+    where = f"{bag.path}: {topics.camera_info}"
+    return _intrinsics_from_info(_first(bag, topics.camera_info), where), None, f"{bag.path}:{topics.camera_info}"
+
+
+def _stream_prefix(topic: str) -> str:
+    return topic[: -len("/image/data")]
+
+
+def _extrinsics(bag: BagFile, stream: str) -> np.ndarray:
+    """T_stream_ref of a RealSense stream, identity where it has none (it is the reference)."""
+    tfs = sorted(t for t, m in bag.types.items() if m == TRANSFORM_TYPE and t.startswith(f"{stream}/tf/"))
+    return transform_matrix(_first(bag, tfs[0])) if tfs else np.eye(4)
+
+
+def _realsense(bag: BagFile, topics: BagTopics, color: Intrinsics) -> tuple[float | None, DepthRegistration | None]:
+    """For a RealSense recording: the depth scale from its Depth Units option and the depth -> colour
+    registration; (None, None) for other bags."""
+    m_rgb, m_dep = _REALSENSE_IMAGE.match(topics.rgb), _REALSENSE_IMAGE.match(topics.depth)
+    if not (m_rgb and m_dep):
+        return None, None
+    scale = None
+    units_topic = f"{m_dep.group(1)}/option/Depth Units/value"
+    if bag.types.get(units_topic) == FLOAT32_TYPE:
+        # A float32 option: its decimal value to float32's 7 significant digits (0.001, not
+        # 0.0010000000475), so that 1 mm units scale by exactly 1000.
+        units = float(f"{float(_first(bag, units_topic).data):.7g}")
+        if not units > 0:
+            raise DatasetError(f"{bag.path}: {units_topic} is {units}; expected metres per depth unit > 0")
+        scale = 1.0 / units
+    c_stream, d_stream = _stream_prefix(topics.rgb), _stream_prefix(topics.depth)
+    info = f"{d_stream}/info/camera_info"
+    if bag.types.get(info) != CAMERA_INFO_TYPE:
+        raise DatasetError(f"{bag.path}: RealSense depth stream {d_stream} has no {info}; its depth cannot be "
+                           "registered to the colour camera")
+    depth_intr = _intrinsics_from_info(_first(bag, info), f"{bag.path}: {info}")
+    T_color_depth = _extrinsics(bag, c_stream) @ np.linalg.inv(_extrinsics(bag, d_stream))
+    return scale, DepthRegistration(depth_intr, color, T_color_depth)
 
 
 def _ground_truth(bag: BagFile, topics: BagTopics, stamps: np.ndarray, camera_frame: str,
@@ -260,6 +321,7 @@ class BagDataset:
     intrinsics_source: str
     topics: BagTopics
     bag: BagFile
+    registration: DepthRegistration | None = None
 
     def load(self, src: FrameSource):
         rgb_ref, depth_ref = src.key
@@ -269,6 +331,8 @@ class BagDataset:
         color = decode_color(msg, msgtype, where_c)
         msg, msgtype = self.bag.read(depth_ref)
         depth = decode_depth(msg, msgtype, self.depth_scale, where_d)
+        if self.registration is not None:
+            depth = self.registration(depth)
         if color.shape[:2] != depth.shape:
             raise DatasetError(f"{where_d}: depth is {depth.shape[1]}x{depth.shape[0]} but colour is "
                                f"{color.shape[1]}x{color.shape[0]}; expected depth registered to the colour image")
@@ -289,11 +353,13 @@ def open_bag(path: Path, config: DatasetConfig) -> BagDataset:
         stamp_of = (lambda i, j: t_dep[j]) if config.timestamp == "depth" else (lambda i, j: t_rgb[i])
         pairs.sort(key=lambda p: stamp_of(*p))
         stamps = np.array([stamp_of(i, j) for i, j in pairs])
-        intr, depth_scale, source = _camera(bag, topics, config)
+        intr, file_scale, source = _camera(bag, topics, config)
+        rs_scale, registration = _realsense(bag, topics, intr)
+        depth_scale = file_scale or rs_scale or ROS_DEPTH_SCALE
         poses = _ground_truth(bag, topics, stamps, rgb_frame, config)
     except BaseException:
         bag.close()
         raise
     sources = [FrameSource(timestamp=float(t), gt_pose=T, key=(rgb_refs[i], dep_refs[j]))
                for t, (i, j), T in zip(stamps, pairs, poses)]
-    return BagDataset(sources, intr, depth_scale, source, topics, bag)
+    return BagDataset(sources, intr, depth_scale, source, topics, bag, registration)
