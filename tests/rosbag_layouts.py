@@ -215,3 +215,54 @@ def write_realsense_bag(path: Path, colors: list[np.ndarray], depths_raw: list[n
                 conns[topic] = w.add_connection(topic, msg.__msgtype__, typestore=ts)
             w.write(conns[topic], _ns(t + 1.0), ts.serialize_ros1(msg, msg.__msgtype__))
     return path
+
+
+def record_with_librealsense(path: Path, color: np.ndarray, depth_raw: np.ndarray, intr: Intrinsics,
+                             translation: tuple[float, float, float], depth_units: float, frames: int = 3) -> Path:
+    """A genuine RealSense recording: pyrealsense2's software device (a depth and a colour sensor
+    with ``intr``, extrinsics depth -> colour = pure ``translation``) recorded by librealsense's
+    own recorder (a ROS2 .db3 since librealsense 2.56), ``frames`` times the same images."""
+    import gc
+    import time
+
+    import pyrealsense2 as rs
+
+    def rs_intr():
+        i = rs.intrinsics()
+        i.width, i.height, i.ppx, i.ppy, i.fx, i.fy = intr.width, intr.height, intr.cx, intr.cy, intr.fx, intr.fy
+        i.model, i.coeffs = rs.distortion.none, [0.0] * 5
+        return i
+
+    def stream(kind, uid, bpp, fmt):
+        s = rs.video_stream()
+        s.type, s.index, s.uid, s.width, s.height, s.fps, s.bpp, s.fmt = kind, 0, uid, intr.width, intr.height, 30, bpp, fmt
+        s.intrinsics = rs_intr()
+        return s
+
+    dev = rs.software_device()
+    depth_sensor, color_sensor = dev.add_sensor("Depth"), dev.add_sensor("Color")
+    p_depth = depth_sensor.add_video_stream(stream(rs.stream.depth, 0, 2, rs.format.z16))
+    p_color = color_sensor.add_video_stream(stream(rs.stream.color, 1, 3, rs.format.rgb8))
+    depth_sensor.add_read_only_option(rs.option.depth_units, depth_units)
+    ext = rs.extrinsics()
+    ext.rotation, ext.translation = [1, 0, 0, 0, 1, 0, 0, 0, 1], list(translation)
+    p_depth.register_extrinsics_to(p_color, ext)
+    recorder = rs.recorder(str(path), dev)
+    depth_sensor.open(p_depth)
+    color_sensor.open(p_color)
+    depth_sensor.start(lambda f: None)
+    color_sensor.start(lambda f: None)
+    for k in range(frames):
+        for sensor, profile, img, bpp in ((depth_sensor, p_depth, depth_raw, 2), (color_sensor, p_color, color, 3)):
+            f = rs.software_video_frame()
+            f.pixels, f.bpp, f.stride = np.ascontiguousarray(img).copy(), bpp, bpp * intr.width
+            f.timestamp, f.domain, f.frame_number = 1000.0 + 33.3 * k, rs.timestamp_domain.hardware_clock, k
+            f.profile = profile.as_video_stream_profile()
+            sensor.on_video_frame(f)
+        time.sleep(0.04)  # frames 40 ms apart in the recording's clock: pairs never mix
+    for sensor in (depth_sensor, color_sensor):
+        sensor.stop()
+        sensor.close()
+    del recorder  # the recorder writes the file when it is released
+    gc.collect()
+    return path

@@ -200,3 +200,25 @@ def test_realsense_recording_units_and_depth_registered_to_colour(tmp_path):
     assert (d[20:30, 22:24] == 0).all()  # the wall behind the square's old place is hidden from depth
     assert (d[:, :2] == 0).all()  # no depth pixel lands left of column 2
     assert (d[:20, 2:] == 2.0).all() and (d[20:30, 34:] == 2.0).all()
+
+
+def test_recording_made_by_librealsense_reads_with_depth_registered(tmp_path):
+    pytest.importorskip("pyrealsense2")
+    from rosbag_layouts import record_with_librealsense
+
+    # The same scene as above, recorded by librealsense itself (ROS2 .db3, compressed images,
+    # text options and extrinsics).
+    intr = Intrinsics(64, 48, 50.0, 50.0, 32.0, 24.0)
+    raw = np.full((48, 64), 4000, np.uint16)
+    raw[20:30, 20:30] = 2000
+    color = np.random.default_rng(1).integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    path = record_with_librealsense(tmp_path / "rs.db3", color, raw, intr, (0.08, 0.0, 0.0), 0.0005)
+    ds = open_dataset(path)
+    assert ds.layout == "rosbag" and ds.depth_scale == 2000.0 and ds.intrinsics == intr
+    assert ds.describe()["topics"]["depth"] == "/device_0/sensor_0/Depth_0/image/data/compressedDepth"
+    assert len(ds) == 3
+    f = ds[2]
+    np.testing.assert_array_equal(f.color, color)
+    d = f.depth
+    assert (d[20:30, 24:34] == 1.0).all() and (d[20:30, 22:24] == 0).all() and (d[:, :2] == 0).all()
+    assert (d[:20, 2:] == 2.0).all() and (d[20:30, 34:] == 2.0).all()

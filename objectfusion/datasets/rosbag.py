@@ -12,13 +12,15 @@
   is asked for, by reading that one message back through the bag's index.
 - Intrinsics: ``dataset.intrinsics`` (a JSON file) > the first CameraInfo message (K, width,
   height). 16-bit depth is millimetres (REP 118) unless that JSON file gives a ``depth_scale``.
-- RealSense recordings (librealsense's ROS1 bags: ``/device_0/sensor_S/Color_0/image/data``,
-  ``.../Depth_0/image/data``, ``.../info/camera_info``, ``/device_0/sensor_S/option/Depth Units/value``
-  and the streams' extrinsics ``.../tf/R``): the depth units come from the Depth Units option, and
-  depth, which a RealSense records in its own camera, is re-projected into the colour camera
+- RealSense recordings (librealsense's: ROS1 ``.bag`` up to 2.5x, ROS2 ``.db3`` since; topics
+  ``/device_0/sensor_S/Color_0/image/data[/compressed]``, ``.../Depth_0/image/data[/compressedDepth]``,
+  the streams' camera infos, the Depth Units option and each stream's extrinsics ``.../tf/...``):
+  the depth units come from the Depth Units option, and depth, which a RealSense records in its
+  own camera, is re-projected into the colour camera
   (:mod:`objectfusion.datasets.depth_registration`) with the two streams' intrinsics and
-  extrinsics. librealsense writes a stream's extrinsics as the transform from its reference stream
-  into the stream (``device::get_extrinsics`` fetches reference -> stream), so
+  extrinsics. A stream's extrinsics are the transform from its reference stream into the stream
+  (librealsense's ``device::get_extrinsics`` fetches reference -> stream; a recording made with
+  pyrealsense2 2.59 confirms it against its own /tf_static), so
   ``T_color_depth = T_color_ref @ inv(T_depth_ref)``; a stream without one is the reference.
 """
 
@@ -55,9 +57,10 @@ _GT_HINTS = ("groundtruth", "ground_truth", "gt", "mocap", "vicon", "optitrack")
 TF_TOPICS = ("/tf", "tf")
 TF_STATIC_TOPICS = ("/tf_static", "tf_static")
 # librealsense's recordings: /device_D/sensor_S/<Stream>_<index>/image/data.
-_REALSENSE_IMAGE = re.compile(r"^(/device_\d+/sensor_\d+)/[A-Za-z]+_\d+/image/data$")
+_REALSENSE_IMAGE = re.compile(r"^((/device_\d+/sensor_\d+)/[A-Za-z]+_\d+)/image/data(/compressed|/compressedDepth)?$")
 TRANSFORM_TYPE = "geometry_msgs/msg/Transform"
 FLOAT32_TYPE = "std_msgs/msg/Float32"
+STRING_TYPE = "std_msgs/msg/String"
 
 
 def is_bag(path: Path) -> bool:
@@ -167,8 +170,12 @@ class BagFile:
     def __init__(self, path: Path) -> None:
         self.path = path
         AnyReader = _import_reader()
+        from rosbags.typesys import Stores, get_typestore
+
         try:
-            self.reader = AnyReader([path])
+            # ROS2 bags may carry no message definitions (librealsense's do not): the standard
+            # messages then come from rosbags' own store.
+            self.reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
             self.reader.open()
         except Exception as exc:  # rosbags raises several reader-specific errors
             raise DatasetError(f"{path}: cannot open the ROS bag ({type(exc).__name__}: {exc})") from None
@@ -252,14 +259,27 @@ def _camera(bag: BagFile, topics: BagTopics, config: DatasetConfig) -> tuple[Int
     return _intrinsics_from_info(_first(bag, topics.camera_info), where), None, f"{bag.path}:{topics.camera_info}"
 
 
-def _stream_prefix(topic: str) -> str:
-    return topic[: -len("/image/data")]
+def _parse_rs_transform(text: str, where: str) -> np.ndarray:
+    """T from librealsense 2.59's text extrinsics 'rotation=r0,...,r8;translation=x,y,z', whose
+    rotation is rs2_extrinsics' column-major 3x3."""
+    try:
+        fields = dict(part.split("=", 1) for part in text.strip().split(";") if part)
+        rot = np.array([float(v) for v in fields["rotation"].split(",")]).reshape(3, 3).T
+        t = np.array([float(v) for v in fields["translation"].split(",")])
+    except (KeyError, ValueError) as exc:
+        raise DatasetError(f"{where}: expected 'rotation=9 numbers;translation=3 numbers', got {text!r} ({exc})") from None
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = rot, t
+    return T
 
 
 def _extrinsics(bag: BagFile, stream: str) -> np.ndarray:
     """T_stream_ref of a RealSense stream, identity where it has none (it is the reference)."""
-    tfs = sorted(t for t, m in bag.types.items() if m == TRANSFORM_TYPE and t.startswith(f"{stream}/tf/"))
-    return transform_matrix(_first(bag, tfs[0])) if tfs else np.eye(4)
+    tfs = sorted(t for t, m in bag.types.items() if m in (TRANSFORM_TYPE, STRING_TYPE) and t.startswith(f"{stream}/tf/"))
+    if not tfs:
+        return np.eye(4)
+    msg = _first(bag, tfs[0])
+    return _parse_rs_transform(msg.data, f"{bag.path}: {tfs[0]}") if bag.types[tfs[0]] == STRING_TYPE else transform_matrix(msg)
 
 
 def _realsense(bag: BagFile, topics: BagTopics, color: Intrinsics) -> tuple[float | None, DepthRegistration | None]:
@@ -269,20 +289,25 @@ def _realsense(bag: BagFile, topics: BagTopics, color: Intrinsics) -> tuple[floa
     if not (m_rgb and m_dep):
         return None, None
     scale = None
-    units_topic = f"{m_dep.group(1)}/option/Depth Units/value"
-    if bag.types.get(units_topic) == FLOAT32_TYPE:
-        # A float32 option: its decimal value to float32's 7 significant digits (0.001, not
-        # 0.0010000000475), so that 1 mm units scale by exactly 1000.
-        units = float(f"{float(_first(bag, units_topic).data):.7g}")
-        if not units > 0:
-            raise DatasetError(f"{bag.path}: {units_topic} is {units}; expected metres per depth unit > 0")
-        scale = 1.0 / units
-    c_stream, d_stream = _stream_prefix(topics.rgb), _stream_prefix(topics.depth)
-    info = f"{d_stream}/info/camera_info"
-    if bag.types.get(info) != CAMERA_INFO_TYPE:
-        raise DatasetError(f"{bag.path}: RealSense depth stream {d_stream} has no {info}; its depth cannot be "
+    for name in ("Depth Units", "Depth_Units"):
+        units_topic = f"{m_dep.group(2)}/option/{name}/value"
+        if bag.types.get(units_topic) in (FLOAT32_TYPE, STRING_TYPE):
+            value = _first(bag, units_topic).data
+            try:
+                # A float32 option: its decimal value to float32's 7 significant digits (0.001, not
+                # 0.0010000000475), so that 1 mm units scale by exactly 1000.
+                units = float(f"{float(value):.7g}")
+            except ValueError:
+                units = 0.0
+            if not units > 0:
+                raise DatasetError(f"{bag.path}: {units_topic} is {value!r}; expected metres per depth unit > 0")
+            scale = 1.0 / units
+    c_stream, d_stream = m_rgb.group(1), m_dep.group(1)
+    infos = [t for t in (f"{d_stream}/info/camera_info", f"{d_stream}/image/camera_info") if bag.types.get(t) == CAMERA_INFO_TYPE]
+    if not infos:
+        raise DatasetError(f"{bag.path}: RealSense depth stream {d_stream} has no camera info; its depth cannot be "
                            "registered to the colour camera")
-    depth_intr = _intrinsics_from_info(_first(bag, info), f"{bag.path}: {info}")
+    depth_intr = _intrinsics_from_info(_first(bag, infos[0]), f"{bag.path}: {infos[0]}")
     T_color_depth = _extrinsics(bag, c_stream) @ np.linalg.inv(_extrinsics(bag, d_stream))
     return scale, DepthRegistration(depth_intr, color, T_color_depth)
 
