@@ -222,3 +222,36 @@ def test_recording_made_by_librealsense_reads_with_depth_registered(tmp_path):
     d = f.depth
     assert (d[20:30, 24:34] == 1.0).all() and (d[20:30, 22:24] == 0).all() and (d[:, :2] == 0).all()
     assert (d[:20, 2:] == 2.0).all() and (d[20:30, 34:] == 2.0).all()
+
+
+def test_realsense_spec_plays_a_recording_through_the_live_pipeline(tmp_path):
+    """The live path (pyrealsense2 pipeline + librealsense's align) on a file recorded by
+    librealsense, since no camera is attached here."""
+    pytest.importorskip("pyrealsense2")
+    from objectfusion.config import load_run_config
+    from objectfusion.run import run
+    from rosbag_layouts import record_with_librealsense
+
+    intr = Intrinsics(64, 48, 50.0, 50.0, 32.0, 24.0)
+    raw = np.full((48, 64), 4000, np.uint16)
+    raw[20:30, 20:30] = 2000
+    color = np.random.default_rng(2).integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    path = record_with_librealsense(tmp_path / "live.db3", color, raw, intr, (0.08, 0.0, 0.0), 0.0005, frames=4)
+    ds = open_dataset(f"realsense:{path}")
+    assert ds.layout == "realsense" and len(ds) == 4 and ds.depth_scale == 2000.0 and ds.intrinsics == intr
+    frames = list(ds)
+    # librealsense's playback syncer sometimes drops the recording's first frameset (its first
+    # output then pairs frame 1 with frame 1), depending on its threads' timing: 3 or 4 frames,
+    # and the stream ends without error either way.
+    assert len(frames) in (3, 4)
+    for f in frames:
+        np.testing.assert_array_equal(f.color, color)
+        # librealsense's align moved the square 4 px right, as the bag reader's registration does.
+        assert f.depth[25, 26] == 1.0 and f.depth[25, 36] == 2.0 and f.depth[5, 40] == 2.0
+    assert np.all(np.diff([f.timestamp for f in frames]) > 0)
+    with pytest.raises(DatasetError, match="a live camera has no end"):
+        open_dataset("realsense:")
+    # objectfusion run on it, end to end.
+    config = load_run_config([], ["detection.detector=none", "output.progress=false", "dataset.max_frames=3"])
+    summary = run(f"realsense:{path}", tmp_path / "out", config).summary
+    assert summary["frames"] == 3 and summary["layout"] == "realsense"

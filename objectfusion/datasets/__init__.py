@@ -7,6 +7,8 @@ Layouts, detected from the folder (see the README for each):
 - ``plain``: color/ + depth/ + camera.json [+ poses.txt];
 - ``rosbag``: a ROS1 ``.bag``, a ROS2 bag folder, ``.db3`` or ``.mcap`` (colour, depth and
   CameraInfo topics, ground truth from /tf or a pose topic; see :mod:`objectfusion.datasets.rosbag`);
+- ``realsense:[SERIAL|FILE]``: a RealSense camera live, or a recording played back, through
+  pyrealsense2 (see :mod:`objectfusion.datasets.realsense_live`);
 - ``synthetic:NAME``: a generated scene (single, multi, occlusion, moving), rendered on the fly.
 
 Intrinsics, first match wins: ``config.intrinsics`` (a JSON file) > ``camera.json`` or
@@ -24,6 +26,7 @@ from objectfusion.datasets.base import Dataset, DatasetConfig, FrameSource
 from objectfusion.datasets.errors import DatasetError
 from objectfusion.datasets.images import check_same_size, read_color, read_depth
 from objectfusion.datasets.plain import is_plain, list_plain_frames
+from objectfusion.datasets.realsense_live import REALSENSE_PREFIX, open_realsense
 from objectfusion.datasets.rosbag import is_bag, open_bag
 from objectfusion.datasets.sevenscenes import DEPTH_SCALE as SEVEN_SCENES_DEPTH_SCALE
 from objectfusion.datasets.sevenscenes import INVALID_DEPTH as SEVEN_SCENES_INVALID
@@ -32,7 +35,7 @@ from objectfusion.datasets.tum import associations_are_depth_first, list_tum_fra
 
 __all__ = ["Dataset", "DatasetConfig", "DatasetError", "FrameSource", "open_dataset", "detect_layout", "LAYOUTS"]
 
-LAYOUTS = ("tum", "icl", "7scenes", "plain", "rosbag", "synthetic")
+LAYOUTS = ("tum", "icl", "7scenes", "plain", "rosbag", "realsense", "synthetic")
 SYNTHETIC_PREFIX = "synthetic:"
 TUM_DEPTH_SCALE = 5000.0
 _ICL_NAME_HINTS = ("icl", "living_room", "livingroom", "office_room", "_frei_png")
@@ -134,10 +137,12 @@ def _open_rosbag(path: Path, config: DatasetConfig) -> Dataset:
 
 
 def open_dataset(spec: str | Path, config: DatasetConfig | None = None) -> Dataset:
-    """Open a dataset folder or ROS bag (layout auto-detected) or ``synthetic:NAME``."""
+    """Open a dataset folder or ROS bag (layout auto-detected), ``realsense:[SERIAL|FILE]`` or ``synthetic:NAME``."""
     config = config or DatasetConfig()
     if isinstance(spec, str) and spec.startswith(SYNTHETIC_PREFIX):
         return _open_synthetic(spec, config)
+    if isinstance(spec, str) and spec.startswith(REALSENSE_PREFIX):
+        return open_realsense(spec, config)
     path = Path(spec)
     layout = detect_layout(path)
     if layout == "rosbag":
