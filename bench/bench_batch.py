@@ -10,7 +10,7 @@
 3. Isolation: a batch of three where one recording has a depth image deleted; which complete,
    and what the report says about the broken one.
 
-    .venv/bin/python bench/bench_batch.py [--frames 30] [--work DIR] [--skip-ray]
+    .venv/bin/python bench/bench_batch.py [--frames 30] [--work DIR] [--skip-ray] [--only-speed]
 
 Timings are wall-clock on whatever machine runs it (say which, and how loaded); only the ratios
 measured in the same run mean anything.
@@ -59,6 +59,7 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=30, help="frames per recording (default 30)")
     ap.add_argument("--work", default=None, help="working folder (default: a temporary one, removed)")
     ap.add_argument("--skip-ray", action="store_true", help="skip the Ray comparison")
+    ap.add_argument("--only-speed", action="store_true", help="only part 1 (the timings)")
     args = ap.parse_args()
     work = Path(args.work or tempfile.mkdtemp(prefix="bench_batch_"))
     work.mkdir(parents=True, exist_ok=True)
@@ -97,6 +98,8 @@ def main() -> int:
     print(f"   ratio batch / sequential runs: {par / seq_cli:.2f}  (target <= 0.65);  "
           f"batch / in-process sequence: {par / seq_inproc:.2f}")
 
+    if args.only_speed:
+        return 0
     # 2. Ray against the local batch.
     if not args.skip_ray:
         shutil.rmtree(work / "ray", ignore_errors=True)

@@ -131,3 +131,21 @@ def test_batch_on_a_local_ray_instance(tmp_path):
         summary = json.loads((tmp_path / "ray" / name / "summary.json").read_text())
         assert summary["frames"] == FRAMES
     assert all(r["ate_rmse_mm"] != "" for r in result.rows)
+
+
+def test_a_worker_that_dies_fails_only_its_recording(tmp_path):
+    """A recording that kills its worker process (here: os._exit from the config's dataset hook)
+    is recorded as failed with the exit code; the next recording still runs on a fresh worker."""
+    from objectfusion.batch.local_pool import run_jobs
+    from objectfusion.batch.recording import Job
+
+    from batch_helpers import ExitingConfig
+
+    done = []
+    jobs = [Job("synthetic:nope", "dies", str(tmp_path / "dies"), ExitingConfig(), 1),
+            Job("synthetic:nope", "after", str(tmp_path / "after"), _config(), 1)]
+    run_jobs(jobs, 1, done.append)
+    assert [r["name"] for r in done] == ["dies", "after"]
+    assert done[0]["error"] == "worker process died without a result: exit code 3"
+    assert json.loads((tmp_path / "dies" / BATCH_RECORD_FILE).read_text())["status"] == "failed"
+    assert "unknown synthetic scene" in done[1]["error"]  # ran, in a new worker, and failed normally

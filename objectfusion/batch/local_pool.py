@@ -1,27 +1,37 @@
-"""Local engine: one fresh worker process per recording (spawned, so no state is shared with the
-parent or between recordings), at most N at a time.
+"""Local engine: N worker processes (spawned, so they share no state with the parent), each
+importing the pipeline once and then running one recording after another.
 
-A recording whose process dies without a result (killed for memory, a segfault in a native
-library) is recorded as failed with the exit code; the others go on. Ctrl-C terminates the
-workers.
+A worker that dies (killed for memory, a segfault in a native library) takes only its current
+recording with it: that one is recorded as failed with the exit code, a fresh worker takes its
+place, and the others go on. Ctrl-C terminates the workers.
 """
 
 from __future__ import annotations
 
 import json
 import multiprocessing as mp
+from dataclasses import dataclass
 from multiprocessing.connection import wait
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Optional
 
-from objectfusion.batch.recording import BATCH_RECORD_FILE, Job, run_recording
+from objectfusion.batch.recording import BATCH_RECORD_FILE, Job
 from objectfusion.batch.threads import set_thread_env
 
 
-def _child(job: Job, conn) -> None:
-    set_thread_env(job.threads)
+def _worker(conn, threads: int) -> None:
+    """A worker's life: thread limits first (before torch loads), then jobs until told to stop."""
+    set_thread_env(threads)
+    from objectfusion.batch.recording import run_recording
+
     try:
-        conn.send(run_recording(job))
+        while True:
+            job = conn.recv()
+            if job is None:
+                return
+            conn.send(run_recording(job))
+    except (EOFError, KeyboardInterrupt):
+        return
     finally:
         conn.close()
 
@@ -42,35 +52,63 @@ def _exit_reason(exitcode: int | None) -> str:
     return f"worker process died without a result: {why}{hint}"
 
 
+@dataclass
+class _Worker:
+    proc: mp.process.BaseProcess
+    conn: object
+    job: Optional[Job] = None
+
+
 def run_jobs(jobs: list[Job], workers: int, on_done: Callable[[dict], None]) -> None:
-    """Run ``jobs`` with at most ``workers`` processes at once; ``on_done(record)`` per recording."""
+    """Run ``jobs`` on at most ``workers`` processes; ``on_done(record)`` per recording."""
+    if not jobs:
+        return
     ctx = mp.get_context("spawn")
     queue = list(jobs)
-    running: list = []  # (process, parent end of the pipe, job)
+    threads = max(j.threads for j in jobs)
+    pool: list[_Worker] = []
+
+    def start() -> _Worker:
+        parent, child = ctx.Pipe(duplex=True)
+        proc = ctx.Process(target=_worker, args=(child, threads), name="objectfusion-batch-worker")
+        proc.start()
+        child.close()  # the worker holds the only other end: its death reads as EOF here
+        w = _Worker(proc, parent)
+        pool.append(w)
+        return w
+
+    def assign(w: _Worker) -> None:
+        if queue:
+            w.job = queue.pop(0)
+            w.conn.send(w.job)
+        else:
+            w.job = None
+            w.conn.send(None)
+            w.proc.join()
+            w.conn.close()
+            pool.remove(w)
+
     try:
-        while queue or running:
-            while queue and len(running) < max(1, workers):
-                job = queue.pop(0)
-                recv, send = ctx.Pipe(duplex=False)
-                proc = ctx.Process(target=_child, args=(job, send), name=f"objectfusion-batch-{job.name}")
-                proc.start()
-                send.close()  # the child holds the only writing end: its exit means EOF here
-                running.append((proc, recv, job))
-            # Wait on the pipes, not the processes: a child blocks on a full pipe until its record
-            # is read, so reading comes before joining.
-            ready = wait([entry[1] for entry in running])
-            for entry in [e for e in running if e[1] in ready]:
-                running.remove(entry)
-                proc, recv, job = entry
+        for _ in range(min(max(1, workers), len(queue))):
+            assign(start())
+        while pool:
+            # Wait on the pipes: a record is read before its worker is given the next job.
+            ready = wait([w.conn for w in pool])
+            for w in [w for w in pool if w.conn in ready]:
                 try:
-                    record = recv.recv()
-                except (EOFError, OSError):  # the process ended without sending its record
-                    record = None
-                proc.join()
-                recv.close()
-                on_done(record if record is not None else lost_record(job, _exit_reason(proc.exitcode)))
+                    record = w.conn.recv()
+                except (EOFError, OSError):  # the worker died mid-recording
+                    w.proc.join()
+                    w.conn.close()
+                    pool.remove(w)
+                    on_done(lost_record(w.job, _exit_reason(w.proc.exitcode)))
+                    if queue:
+                        assign(start())
+                    continue
+                on_done(record)
+                assign(w)
     finally:
-        for proc, recv, _ in running:
-            proc.terminate()
-            proc.join()
-            recv.close()
+        for w in pool:
+            w.proc.terminate()
+            w.proc.join()
+            w.conn.close()
