@@ -172,8 +172,8 @@ def write_bag(path: Path, frames: list[BagFrame], intr: Intrinsics, *, depth_sca
 def write_realsense_bag(path: Path, colors: list[np.ndarray], depths_raw: list[np.ndarray], stamps: list[float],
                         color_intr: Intrinsics, depth_intr: Intrinsics, T_color_ref: np.ndarray,
                         depth_units: float = 0.001) -> Path:
-    """A ROS1 bag in older librealsense's recording layout (as its ros_writer source describes it): depth (mono16, ``depth_units`` metres per unit)
-    in its own camera on sensor 0 (the extrinsics reference), colour (rgb8) on sensor 1 with its
+    """A ROS1 bag in older librealsense's recording layout (as its ros_writer source describes it):
+    depth (mono16, ``depth_units`` metres per unit) in its own camera on sensor 0 (the extrinsics reference), colour (rgb8) on sensor 1 with its
     extrinsics ``T_color_ref`` (reference -> colour) on ``.../Color_0/tf/0``, both camera infos and
     the Depth Units option; plus an infrared stream the reader must not take for colour."""
     from rosbags.rosbag1 import Writer

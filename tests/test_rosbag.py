@@ -255,3 +255,24 @@ def test_realsense_spec_plays_a_recording_through_the_live_pipeline(tmp_path):
     config = load_run_config([], ["detection.detector=none", "output.progress=false", "dataset.max_frames=3"])
     summary = run(f"realsense:{path}", tmp_path / "out", config).summary
     assert summary["frames"] == 3 and summary["layout"] == "realsense"
+
+
+def test_colour_decoding_of_packed_yuv_and_padded_rows():
+    from objectfusion.datasets.ros_images import decode_color
+
+    class Msg:
+        pass
+
+    m = Msg()
+    # UYVY (ROS "yuv422"): U=V=128 is grey; OpenCV's BT.601 video range gives 1.164 * (Y - 16),
+    # 214 for Y = 200. Rows padded to 20 bytes.
+    row = np.array([128, 200, 128, 200] * 4 + [0] * 4, np.uint8)
+    m.height, m.width, m.step, m.encoding, m.data = 3, 8, 20, "yuv422", np.tile(row, 3)
+    rgb = decode_color(m, "sensor_msgs/msg/Image", "x")
+    assert rgb.shape == (3, 8, 3) and np.abs(rgb.astype(int) - round(1.164 * (200 - 16))).max() <= 1
+    m.encoding, m.step, m.width = "bgr8", 7, 2
+    m.data = np.tile(np.array([1, 2, 3, 4, 5, 6, 9], np.uint8), 3)
+    np.testing.assert_array_equal(decode_color(m, "sensor_msgs/msg/Image", "x")[0], [[3, 2, 1], [6, 5, 4]])
+    m.encoding = "bayer_rggb8"
+    with pytest.raises(DatasetError, match="colour encoding 'bayer_rggb8' is not supported"):
+        decode_color(m, "sensor_msgs/msg/Image", "bag: /c at 1.0 s")

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Callable
 
 from objectfusion.batch.config import BatchConfig
-from objectfusion.batch.recording import Job, run_recording
+from objectfusion.batch.recording import Job, run_recording_task
 from objectfusion.datasets.errors import DatasetError
 
 
@@ -29,13 +29,6 @@ def import_ray():
     except ImportError:
         raise RayUnavailable("--ray needs Ray: pip install 'objectfusion[ray]' (or pip install ray)") from None
     return ray
-
-
-def _task(job: Job) -> dict:
-    from objectfusion.batch.threads import set_thread_env
-
-    set_thread_env(job.threads)
-    return run_recording(job)
 
 
 def run_jobs(jobs: list[Job], address: str, batch: BatchConfig, on_done: Callable[[dict], None]) -> None:
@@ -53,7 +46,7 @@ def run_jobs(jobs: list[Job], address: str, batch: BatchConfig, on_done: Callabl
         started_here = True
     try:
         cpus = batch.cpus_per_recording or 1.0
-        remote = ray.remote(num_cpus=cpus, num_gpus=batch.gpus_per_recording, max_retries=0)(_task)
+        remote = ray.remote(num_cpus=cpus, num_gpus=batch.gpus_per_recording, max_retries=0)(run_recording_task)
         pending = {remote.remote(job): job for job in jobs}
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)

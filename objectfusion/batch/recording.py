@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from objectfusion.batch.threads import limit_threads
+from objectfusion.batch.threads import limit_threads, set_thread_env
 from objectfusion.run_folder.layout import SUMMARY_FILE, TRAJECTORY_FILE
 
 BATCH_RECORD_FILE = "batch.json"
@@ -121,3 +121,10 @@ def run_recording(job: Job) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / BATCH_RECORD_FILE, json.dumps(record, indent=2) + "\n")
     return record
+
+
+def run_recording_task(job: Job) -> dict:
+    """:func:`run_recording` as a Ray task: the thread caps go into the environment first, in case
+    this worker process has not loaded torch yet (this module does not load it)."""
+    set_thread_env(job.threads)
+    return run_recording(job)
