@@ -88,8 +88,21 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     from objectfusion.batch.driver import run_batch
     from objectfusion.batch.report import REPORT_CSV, REPORT_HTML
 
-    config = _load_config(args)
-    result = run_batch(args.specs, args.out, config, workers=args.workers, ray=args.ray, progress=not args.quiet)
+    if args.workers < 1:
+        raise SystemExit(f"objectfusion batch: --workers must be >= 1, got {args.workers}")
+    pool = None
+    if not args.ray:
+        from objectfusion.batch.local_pool import WorkerPool
+
+        # Start the workers first: their imports overlap loading the config here.
+        pool = WorkerPool(args.workers)
+    try:
+        config = _load_config(args)
+        result = run_batch(args.specs, args.out, config, workers=args.workers, ray=args.ray,
+                           progress=not args.quiet, pool=pool)
+    finally:
+        if pool is not None:
+            pool.close()
     done = len(result.rows) - len(result.failed)
     print(f"{done} of {len(result.rows)} recordings complete ({len(result.skipped)} already were), "
           f"report: {Path(args.out) / REPORT_HTML} and {REPORT_CSV}")

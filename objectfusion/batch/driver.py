@@ -4,7 +4,6 @@ workers or Ray, and write the report."""
 from __future__ import annotations
 
 import copy
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,14 +32,17 @@ def _threads(config, workers: int, ray: str | None) -> int:
         return max(1, int(cpus))
     if ray:
         return 1
-    return max(1, (os.cpu_count() or 1) // max(1, workers))
+    from objectfusion.batch.local_pool import default_threads
+
+    return default_threads(workers)
 
 
 def run_batch(specs: list[str], out_dir: str | Path, config, *, workers: int = 1, ray: str | None = None,
-              progress: bool = True) -> BatchResult:
+              progress: bool = True, pool=None) -> BatchResult:
     """Run every recording of ``specs`` into ``out_dir/NAME`` with ``config`` (a RunConfig) and
     write ``out_dir/report.csv`` and ``report.html``. Recordings whose folder holds a complete run
-    are skipped; a failing recording is recorded and the others go on."""
+    are skipped; a failing recording is recorded and the others go on. ``pool``: a started
+    :class:`~objectfusion.batch.local_pool.WorkerPool` to use instead of starting one."""
     if workers < 1:
         raise ValueError(f"--workers must be >= 1, got {workers}")
     out = Path(out_dir)
@@ -67,6 +69,8 @@ def run_batch(specs: list[str], out_dir: str | Path, config, *, workers: int = 1
             from objectfusion.batch import ray_pool
 
             ray_pool.run_jobs(jobs, ray, config.batch, on_done)
+        elif jobs and pool is not None:
+            pool.run_jobs(jobs, on_done)
         elif jobs:
             from objectfusion.batch import local_pool
 
