@@ -111,13 +111,16 @@ def main() -> int:
         same_objects = True
         for name, r in local.items():
             rr = ray_rows[name]
-            d_ate = abs(float(r["ate_rmse_mm"]) - float(rr["ate_rmse_mm"]))
+            # Full precision from each run's batch.json (the report rounds to 0.01 mm).
+            ate_l, ate_r = (json.loads((work / k / name / "batch.json").read_text())["ate_rmse_m"] * 1000
+                            for k in ("local", "ray"))
+            d_ate = abs(ate_l - ate_r)
             worst = max(worst, d_ate)
             same = objects(work / "local" / name) == objects(work / "ray" / name)
             same_objects &= same
-            print(f"   {name:10s} ATE local {r['ate_rmse_mm']:>7s} mm, ray {rr['ate_rmse_mm']:>7s} mm (|d| {d_ate:.4f} mm); "
+            print(f"   {name:10s} ATE local {r['ate_rmse_mm']:>7s} mm, ray {rr['ate_rmse_mm']:>7s} mm (|d| {d_ate:.2e} mm); "
                   f"objects {r['objects_by_class'] or '-'} / {rr['objects_by_class'] or '-'}: {'same' if same else 'DIFFERENT'}")
-        print(f"   largest ATE difference {worst:.4f} mm (target <= 0.1 mm); objects all the same: {same_objects}")
+        print(f"   largest ATE difference {worst:.2e} mm (target <= 0.1 mm); objects all the same: {same_objects}")
 
     # 3. One broken recording among three.
     broken = data / "broken"

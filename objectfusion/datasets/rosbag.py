@@ -164,8 +164,8 @@ class _MessageRef:
 
 
 class BagFile:
-    """An open bag with per-message random access; one lock serialises reads (a prefetch thread
-    may load frames while the main thread indexes nothing else)."""
+    """An open bag with per-message random access. A lock serialises reads, since a frame may be
+    loaded from another thread (a prefetching reader) and the bag's file position is shared."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -240,8 +240,12 @@ def _intrinsics_from_info(msg, where: str) -> Intrinsics:
 
 
 def _first(bag: BagFile, topic: str):
-    for msg, _, _ in bag.iter_messages(topic):
-        return msg
+    messages = bag.iter_messages(topic)
+    try:
+        for msg, _, _ in messages:
+            return msg
+    finally:
+        messages.close()  # release the bag's lock now, not when the generator is collected
     raise DatasetError(f"{bag.path}: topic {topic} has no messages")
 
 
