@@ -47,6 +47,8 @@ def _cmd_info(args: argparse.Namespace) -> int:
     print(f"depth scale  {info['depth_scale']} per metre")
     gt = info["ground_truth_poses"]
     print(f"ground truth {'yes' if gt else 'no'} ({gt} of {info['frames']} frames have a pose)")
+    for name, topic in info.get("topics", {}).items():
+        print(f"topic        {name}: {topic or '-'}")
     return 0
 
 
@@ -80,6 +82,33 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(f"{s['frames']} frames in {s['seconds']:.1f} s ({s['fps']:.1f} frames/s), "
           f"{s['tracking_failures']} tracking failures, {s['surfels']} surfels -> {args.out}")
     return 0
+
+
+def _cmd_batch(args: argparse.Namespace) -> int:
+    from objectfusion.batch.driver import run_batch
+    from objectfusion.batch.report import REPORT_CSV, REPORT_HTML
+
+    if args.workers < 1:
+        raise SystemExit(f"objectfusion batch: --workers must be >= 1, got {args.workers}")
+    pool = None
+    if not args.ray:
+        from objectfusion.batch.local_pool import WorkerPool
+
+        # Start the workers first: their imports overlap loading the config here.
+        pool = WorkerPool(args.workers)
+    try:
+        config = _load_config(args)
+        result = run_batch(args.specs, args.out, config, workers=args.workers, ray=args.ray,
+                           progress=not args.quiet, pool=pool)
+    finally:
+        if pool is not None:
+            pool.close()
+    done = len(result.rows) - len(result.failed)
+    print(f"{done} of {len(result.rows)} recordings complete ({len(result.skipped)} already were), "
+          f"report: {Path(args.out) / REPORT_HTML} and {REPORT_CSV}")
+    for row in result.failed:
+        print(f"failed: {row['name']} ({row['spec']}): {row['error']}", file=sys.stderr)
+    return 1 if result.failed else 0
 
 
 def _cmd_eval_ate(args: argparse.Namespace) -> int:
@@ -167,8 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_synth)
 
     p = sub.add_parser("info", help="describe a dataset", description="Print a dataset's layout, frames, "
-                                                                       "resolution, intrinsics and ground truth.")
-    p.add_argument("dataset", help="dataset folder or synthetic:NAME")
+                                                                       "resolution, intrinsics and ground truth "
+                                                                       "(and a bag's topics).")
+    p.add_argument("dataset", help="dataset folder, ROS bag or synthetic:NAME")
     p.add_argument("--intrinsics", default=None, help="JSON intrinsics file overriding the dataset's")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=_cmd_info)
@@ -177,7 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Track and map a dataset, detect and fuse objects, label the map, and write "
                                    "trajectory.txt, map.surfels, summary.json, config.yaml, detections.jsonl, "
                                    "objects.json and segmentation/ to the output folder.")
-    p.add_argument("dataset", help="dataset folder or synthetic:NAME")
+    p.add_argument("dataset", help="dataset folder, ROS bag or synthetic:NAME")
     p.add_argument("--out", required=True, help="output folder")
     _add_run_options(p)
     p.add_argument("--detector", default=None,
@@ -189,6 +219,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=8080, help="viewer port with --view (default 8080)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("batch", help="run many recordings in parallel (local workers or Ray) with one report",
+                       description="Run every recording (dataset folders, ROS bags, synthetic:NAME, or text files "
+                                   "listing them one per line) into its own run folder under --out, on local worker "
+                                   "processes or Ray, and write report.csv and report.html. Recordings already "
+                                   "complete are skipped; a failing recording is reported and the others go on. "
+                                   "Exit status 1 when any recording failed.")
+    p.add_argument("specs", nargs="+", metavar="SPEC", help="dataset folder, ROS bag, synthetic:NAME, or a .txt/.list file of them")
+    p.add_argument("--out", required=True, help="output folder (one run folder per recording, plus the report)")
+    p.add_argument("--workers", type=int, default=1, help="local worker processes at once (default 1)")
+    p.add_argument("--ray", default=None, metavar="auto|ADDRESS",
+                   help="run on Ray: 'auto' starts a local Ray instance, ADDRESS joins a cluster (pip install 'objectfusion[ray]')")
+    _add_run_options(p)
+    p.add_argument("--detector", default=None, help="detector for every recording (as for run)")
+    p.add_argument("--frames", type=int, default=None, help="process at most N frames of each recording")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_batch)
 
     p = sub.add_parser("eval", help="evaluate trajectories and runs against ground truth")
     esub = p.add_subparsers(dest="eval_command", required=True, metavar="WHAT")
