@@ -152,7 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Render a procedural indoor scene with ground-truth poses, masks and boxes, "
                                    "written in the TUM layout plus label folders.")
     p.add_argument("out", help="output folder")
-    p.add_argument("--scene", default="multi", help="preset: single, multi (default), occlusion, moving")
+    p.add_argument("--scene", default="multi", help="preset: single, multi (default), occlusion, moving, walking")
     p.add_argument("--frames", type=int, default=None, help="number of frames (default: the preset's)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--no-noise", action="store_true", help="write exact depth (no sensor noise model)")

@@ -5,7 +5,7 @@ Layouts, detected from the folder (see the README for each):
 - ``icl``: ICL-NUIM in TUM layout (depth-first associations, fy = -480 calibration);
 - ``7scenes``: Microsoft 7-Scenes sequence folder (frame-XXXXXX.color/.depth/.pose);
 - ``plain``: color/ + depth/ + camera.json [+ poses.txt];
-- ``synthetic:NAME``: a generated scene (single, multi, occlusion, moving), rendered on the fly.
+- ``synthetic:NAME``: a generated scene (single, multi, occlusion, moving, walking), rendered on the fly.
 
 Intrinsics, first match wins: ``config.intrinsics`` (a JSON file) > ``camera.json`` or
 ``intrinsics.json`` in the folder > a preset from the layout or folder name (TUM fr1/fr2/fr3,

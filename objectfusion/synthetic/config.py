@@ -123,6 +123,36 @@ class ObstacleConfig:
 
 
 @dataclass
+class WalkThroughConfig:
+    """The person of the 'walking' preset: it crosses close in front of the camera, then pulls a
+    chair away from the table and leaves (trajectory.walk_through_path).
+
+    Times are given for a 10 s (300-frame) sequence and scale with the sequence's duration, so a
+    shorter sequence shows the same events, faster.
+    """
+
+    # Walking speed, m/s (people walk at 1-1.5 m/s indoors).
+    speed: float = 1.1
+    # Closest distance of the crossing line to the camera, metres (the issue asks for a pass
+    # within 1-1.5 m; at 1 m, seen at pass_angle_deg, the figure covers up to half the view).
+    pass_distance: float = 0.8
+    # Angle between the crossing line and the image plane, degrees: 0 crosses straight sideways
+    # (the figure then shows the camera its narrow profile), larger walks away while crossing.
+    pass_angle_deg: float = 45.0
+    # Half-length of the straight crossing, metres (at 1 m the view is ~1.2 m wide, so the figure
+    # is in view for about a second of the 2.9 s crossing).
+    pass_half_length: float = 1.6
+    # When it is mid-way through the crossing, seconds (of the nominal 10 s).
+    pass_time_s: float = 3.0
+    # How far it pulls the chair away from the table, metres.
+    pull_distance: float = 0.4
+    # Pulling speed, m/s.
+    pull_speed: float = 0.3
+    # Pause before and after pulling (turning to grab the chair, letting go), seconds.
+    pull_pause_s: float = 0.3
+
+
+@dataclass
 class SyntheticConfig:
     """Every parameter of the generator (composed into the application config as ``synthetic``)."""
 
@@ -131,6 +161,7 @@ class SyntheticConfig:
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     depth_noise: DepthNoiseConfig = field(default_factory=DepthNoiseConfig)
     obstacle: ObstacleConfig = field(default_factory=ObstacleConfig)
+    walk_through: WalkThroughConfig = field(default_factory=WalkThroughConfig)
     # Side of each square procedural texture tile, texels.
     texture_size: int = 512
     # Worker threads for each ray cast and for the per-pixel shading strips of a frame (0 = all

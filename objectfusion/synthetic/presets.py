@@ -1,4 +1,5 @@
-"""Scene presets mirroring the paper's four datasets (§4.1): single, multi, occlusion, moving.
+"""Scene presets mirroring the paper's four datasets (§4.1): single, multi, occlusion, moving,
+and a harder dynamic scene, walking (issue 12).
 
 Placements are given in the *cluster frame*: origin at the cluster centre on the floor, +x to the
 right as seen from the camera's mean position, +y away from the camera, z up; metres and degrees.
@@ -35,6 +36,11 @@ class Preset:
     trajectory: 'loop' (closed path, the last frame returns to the first pose) or 'sweep' (an open
     sideways pass, which makes near objects slide in front of far ones).
     obstacle: COCO class of a model that walks through the room (None = static scene).
+    walk: how the obstacle moves: 'patrol' (back and forth behind the table, the 'moving' preset)
+        or 'through' (it walks across close in front of the camera, then pulls a chair away from
+        the table and leaves: see trajectory.walk_through_path).
+    pushed: index of a labelled placement that the obstacle moves during a 'through' walk (None:
+        nothing is moved but the obstacle itself).
     """
 
     name: str
@@ -42,6 +48,8 @@ class Preset:
     placements: tuple[Placement, ...]
     trajectory: Literal["loop", "sweep"] = "loop"
     obstacle: Optional[str] = None
+    walk: Literal["patrol", "through"] = "patrol"
+    pushed: Optional[int] = None
 
 
 _WALL_FURNITURE = (
@@ -94,6 +102,18 @@ PRESETS: dict[str, Preset] = {
         _MULTI,
         trajectory="loop",
         obstacle="person",
+    ),
+    # Same layout, camera path and seed streams as 'multi', so 'multi' with the same seed is the
+    # person-free run of the same trajectory (the chair then stays where it was).
+    "walking": Preset(
+        "walking",
+        "Dynamic scene: the multi scene while a person walks across close in front of the camera (covering up to "
+        "half the view), then pulls the right chair 40 cm away from the table and leaves.",
+        _MULTI,
+        trajectory="loop",
+        obstacle="person",
+        walk="through",
+        pushed=2,
     ),
 }
 

@@ -1,7 +1,7 @@
 """Ray-cast rendering of a synthetic scene: colour, exact depth, class/instance masks, GT boxes.
 
 One open3d RaycastingScene holds all static geometry and is reused for every frame. A moving
-obstacle lives in its own scene in its object frame: the camera rays inside its projected 3D box
+model (the obstacle, a pushed object) lives in its own scene in its object frame: the camera rays inside its projected 3D box
 are moved into that frame (a rigid transform keeps the ray parameter t, hence depth) and the
 nearer hit wins.
 
@@ -136,9 +136,11 @@ class SceneRenderer:
         static = layout.static_soup()
         self._static = _TriangleTables.build(static)
         self._static_scene = _raycasting_scene(static)
-        obstacle = layout.obstacle_soup()
-        self._obstacle = None if obstacle is None else _TriangleTables.build(obstacle)
-        self._obstacle_scene = None if obstacle is None else _raycasting_scene(obstacle)
+        # every moving model (the obstacle, a pushed object) in its own object frame
+        self._movers: dict[int, tuple[_TriangleTables, o3d.t.geometry.RaycastingScene]] = {}
+        for m in layout.movers:
+            soup = layout.object_soup(m.instance_id)
+            self._movers[m.instance_id] = (_TriangleTables.build(soup), _raycasting_scene(soup))
         # one scene per labelled object (the obstacle's in its own frame) for unoccluded counts
         self._object_scenes = {o.instance_id: _raycasting_scene(layout.object_soup(o.instance_id)) for o in layout.objects}
         # camera-frame ray directions ((u - cx) / fx, (v - cy) / fy, 1) factor into a per-column x
@@ -154,7 +156,7 @@ class SceneRenderer:
         # build every BVH now (open3d commits a scene lazily on its first query), so that
         # frames rendered on several threads only ever read the scenes
         probe = o3c.Tensor(np.array([[0, 0, 0, 0, 0, 1]], np.float32))
-        for scene in [self._static_scene, self._obstacle_scene, *self._object_scenes.values()]:
+        for scene in [self._static_scene, *(sc for _, sc in self._movers.values()), *self._object_scenes.values()]:
             if scene is not None:
                 scene.cast_rays(probe)
                 scene.test_occlusions(probe)
@@ -232,9 +234,24 @@ class SceneRenderer:
         cv2.fillConvexPoly(mask, hull, 1, cv2.LINE_8, shift=4)
         return cv2.dilate(mask, np.ones((3, 3), np.uint8)).view(bool)
 
-    def render(self, T_wc: np.ndarray, objects: list[SceneObject], T_wo_obstacle: np.ndarray | None = None) -> RenderedView:
+    def _mover_poses(self, poses) -> dict[int, np.ndarray]:
+        """{instance_id: T_wo} of every mover; a bare 4x4 array is the obstacle's pose (the older call)."""
+        if poses is None:
+            poses = {}
+        elif not isinstance(poses, dict):
+            if self.layout.obstacle is None:
+                raise ValueError("render(): got an obstacle pose but this scene has no obstacle")
+            poses = {self.layout.obstacle.instance_id: np.asarray(poses)}
+        missing = sorted(set(self._movers) - set(poses))
+        if missing:
+            raise ValueError(f"this scene has moving objects {missing}: render() needs their poses T_wo")
+        return poses
+
+    def render(self, T_wc: np.ndarray, objects: list[SceneObject], mover_poses=None) -> RenderedView:
         """Noise-free view from camera ``T_wc``; ``objects`` are the records at this frame (for the
-        projected 3D boxes); ``T_wo_obstacle`` is the obstacle's pose (required when the scene has one)."""
+        projected 3D boxes); ``mover_poses``: {instance_id: 4x4 T_wo} of the moving objects (required
+        when the scene has any; a bare 4x4 array is the obstacle's pose)."""
+        mover_poses = self._mover_poses(mover_poses)
         rays, dirs = self._rays_and_directions(T_wc)
         t, prim, _ = self._cast(self._static_scene, rays)
         st = self._static
@@ -276,27 +293,27 @@ class SceneRenderer:
             pass
         t = depth
         T_cw = np.linalg.inv(T_wc)
-        if self._obstacle_scene is not None:
-            if T_wo_obstacle is None:
-                raise ValueError("this scene has a moving obstacle: render() needs its pose T_wo_obstacle")
-            obj = next(o for o in objects if o.moving)
+        for obj in objects:
+            if obj.instance_id not in self._movers:
+                continue
+            ob, scene = self._movers[obj.instance_id]
+            T_wo = mover_poses[obj.instance_id]
             x0, y0, x1, y1, _, _ = self._box_rects([obj], T_cw)[0]
             if x1 > x0 and y1 > y0:
-                local = _transform_rays(rays[y0:y1, x0:x1], np.linalg.inv(T_wo_obstacle))
-                t2, prim2, _ = self._cast(self._obstacle_scene, local)
+                local = _transform_rays(rays[y0:y1, x0:x1], np.linalg.inv(T_wo))
+                t2, prim2, _ = self._cast(scene, local)
                 win = (slice(y0, y1), slice(x0, x1))
                 near = (prim2 != _INVALID) & ((t2 < t[win]) | ~hit[win])
                 if near.any():
-                    ob = self._obstacle
                     r2 = ob.index(prim2)
-                    R = T_wo_obstacle[:3, :3]
+                    R = T_wo[:3, :3]
                     light2 = ProceduralTexture.triangle_light(ob.normals @ R.T)  # lit in the world
                     t[win] = np.where(near, t2, t[win])
                     hit[win] |= near
                     keys[win] = np.where(near, ob.keys[r2], keys[win])
                     light[win] = np.where(near, np.append(light2, 0.0).astype(np.float32)[r2], light[win])
                     instance[win] = np.where(near, ob.instance[r2], instance[win])
-                    # the obstacle's texture is attached to its own frame, so it moves with it
+                    # a mover's texture is attached to its own frame, so it moves with it
                     local_pts = local[..., :3] + np.where(near, t2, 0)[..., None] * local[..., 3:]
                     for k in range(3):
                         points[k][win] = np.where(near, local_pts[..., k], points[k][win])
@@ -306,13 +323,13 @@ class SceneRenderer:
         class_mask = np.take(self._class_of_instance, instance)
         # shading strips run on the executor's threads while this thread computes the boxes
         color, shading = self.texture.shade_begin(points, keys, light, self._map())
-        boxes = self.boxes(rays, T_cw, t, instance, objects, T_wo_obstacle)
+        boxes = self.boxes(rays, T_cw, t, instance, objects, mover_poses)
         for _ in shading:
             pass
         return RenderedView(color, t, cos_inc, class_mask, instance, boxes)
 
     def boxes(self, rays: np.ndarray, T_cw: np.ndarray, depth: np.ndarray, instance: np.ndarray, objects: list[SceneObject],
-              T_wo_obstacle: np.ndarray | None) -> list[dict]:
+              mover_poses: dict[int, np.ndarray] | None = None) -> list[dict]:
         """GT boxes of the objects with at least one visible pixel.
 
         Each: x_left, y_top, width, height (pixels: the bounding rectangle of the visible instance
@@ -340,8 +357,8 @@ class SceneRenderer:
             ys, xs = np.nonzero(unknown)
             if len(ys):
                 sub = np.take(rays_flat, (ys + y0) * W + (xs + x0), axis=0)
-                if obj.moving and T_wo_obstacle is not None:
-                    sub = _transform_rays(sub, np.linalg.inv(T_wo_obstacle))
+                if mover_poses and obj.instance_id in mover_poses:  # a mover's scene is in its own frame
+                    sub = _transform_rays(sub, np.linalg.inv(mover_poses[obj.instance_id]))
                 covered[ys, xs] = self._object_scenes[obj.instance_id].test_occlusions(
                     o3c.Tensor.from_numpy(np.ascontiguousarray(sub)), nthreads=self.threads).numpy()
             unoccluded = int(np.count_nonzero(covered))

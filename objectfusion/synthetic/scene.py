@@ -25,7 +25,8 @@ class SceneObject:
     0-based id (class masks store class_id + 1). center: (3,) world metres, centre of the object's
     3D box; extent: (3,) full side lengths of the box in the object frame, metres; rotation: 3x3
     R_wo (object-to-world), so a box corner is center + rotation @ (+-extent / 2). For a moving
-    object these describe its pose at frame 0. moving: True for the obstacle of the 'moving' preset.
+    object these describe its pose at frame 0. moving: True for an object that moves during the
+    sequence (the obstacle of the 'moving' and 'walking' presets, the chair pulled in 'walking').
     """
 
     instance_id: int
@@ -103,15 +104,22 @@ class SceneLayout:
     materials: list[Material]
     obstacle: PlacedModel | None = None  # model in its object frame; its T_wo changes per frame
     cluster_center: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    # a labelled object the obstacle moves (preset.pushed); T_wo is its pose at frame 0
+    pushed: PlacedModel | None = None
+
+    @property
+    def movers(self) -> list[PlacedModel]:
+        """The models that move, each in its own object frame: the obstacle, then the pushed object."""
+        return [p for p in (self.obstacle, self.pushed) if p is not None]
 
     def static_soup(self) -> MeshSoup:
         return _soup(self.placed)
 
     def object_soup(self, instance_id: int) -> MeshSoup:
-        """The labelled object's mesh alone: world frame for static objects, object frame for the obstacle."""
-        if self.obstacle is not None and self.obstacle.instance_id == instance_id:
-            local = PlacedModel(self.obstacle.model, np.eye(4), instance_id, self.obstacle.class_label, self.obstacle.material_offset)
-            return _soup([local])
+        """The labelled object's mesh alone: world frame for static objects, object frame for a mover."""
+        for m in self.movers:
+            if m.instance_id == instance_id:
+                return _soup([PlacedModel(m.model, np.eye(4), instance_id, m.class_label, m.material_offset)])
         return _soup([p for p in self.placed if p.instance_id == instance_id])
 
     def obstacle_soup(self) -> MeshSoup | None:
@@ -191,6 +199,12 @@ def build_layout(preset: Preset, cfg: SyntheticConfig, rng: np.random.Generator)
         materials.extend(model.materials)
         return p
 
+    if preset.pushed is not None:
+        if preset.walk != "through" or preset.obstacle is None:
+            raise ValueError(f"preset {preset.name!r}: only an obstacle on a 'through' walk can move placement {preset.pushed}")
+        if not 0 <= preset.pushed < len(preset.placements) or preset.placements[preset.pushed].name not in shapes.OBJECT_BUILDERS:
+            raise ValueError(f"preset {preset.name!r}: pushed={preset.pushed} is not the index of a labelled placement")
+    pushed = None
     placed.append(place(room_model(rng, cfg), np.eye(4), 0, 0))
     poses: list[np.ndarray] = []  # T_wo of each placement, so others can stand on it
     tops: list[float] = []  # top height of each placement's model, object frame
@@ -214,8 +228,13 @@ def build_layout(preset: Preset, cfg: SyntheticConfig, rng: np.random.Generator)
         tops.append(float(model.bounds()[1][2]))
         if labelled:
             cid = coco_class_id(pl.name)
-            placed.append(place(model, T, next_id, cid + 1))
-            objects.append(_scene_object(model, T, next_id, pl.name, cid, moving=False))
+            moved = k == preset.pushed
+            p = place(model, T, next_id, cid + 1)
+            if moved:
+                pushed = p  # rendered per frame at its moving pose, not part of the static scene
+            else:
+                placed.append(p)
+            objects.append(_scene_object(model, T, next_id, pl.name, cid, moving=moved))
             next_id += 1
         else:
             placed.append(place(model, T, 0, 0))
@@ -229,7 +248,8 @@ def build_layout(preset: Preset, cfg: SyntheticConfig, rng: np.random.Generator)
         cid = coco_class_id(preset.obstacle)
         obstacle = place(model, np.eye(4), next_id, cid + 1)
         objects.append(_scene_object(model, np.eye(4), next_id, preset.obstacle, cid, moving=True))
-    return SceneLayout(objects=objects, placed=placed, materials=materials, obstacle=obstacle, cluster_center=center)
+    return SceneLayout(objects=objects, placed=placed, materials=materials, obstacle=obstacle, cluster_center=center,
+                       pushed=pushed)
 
 
 def _scene_object(model: Model, T_wo: np.ndarray, instance_id: int, name: str, cid: int, moving: bool) -> SceneObject:

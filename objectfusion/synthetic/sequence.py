@@ -16,7 +16,7 @@ from objectfusion.synthetic.presets import DEFAULT_PRESET, PRESETS, Preset
 from objectfusion.synthetic.renderer import RenderedView, SceneRenderer
 from objectfusion.synthetic.scene import SceneObject, build_layout, object_at_pose
 from objectfusion.synthetic.texture import ProceduralTexture
-from objectfusion.synthetic.trajectory import camera_path, obstacle_path
+from objectfusion.synthetic.trajectory import camera_path, obstacle_path, walk_through_path
 
 DEFAULT_FRAMES = 300  # 10 s at 30 Hz
 
@@ -47,6 +47,8 @@ class SyntheticSequence:
         visibility (visible / unoccluded pixels, 0..1], truncated (touches the image border),
         visible_pixels, unoccluded_pixels}
       - "object_poses": {instance_id: 4x4 T_wo} of the moving objects (empty when static)
+    ``mover_poses`` holds every moving object's whole path ({instance_id: (frames, 4, 4) T_wo});
+    ``obstacle_poses`` the obstacle's alone; ``walk_events`` the times of a 'through' walk.
     Same (preset, frames, seed, noise, size, config) -> bit-identical frames.
     """
 
@@ -75,12 +77,33 @@ class SyntheticSequence:
         self.poses = camera_path(preset.trajectory, self.frames, self.fps, self.config.trajectory,
                                  self.layout.cluster_center, self._rng(_STREAM_CAMERA))
         self.obstacle_poses = None
-        self._obstacle_center = None
+        # {instance_id: (frames, 4, 4) T_wo} of every moving object; their box centres in their own frames
+        self.mover_poses: dict[int, np.ndarray] = {}
+        self._mover_centers: dict[int, np.ndarray] = {}
+        self.walk_events: dict = {}
         if self.layout.obstacle is not None:
-            self.obstacle_poses = obstacle_path(self.frames, self.fps, self.config.obstacle, self.layout.cluster_center,
-                                                self._rng(_STREAM_OBSTACLE))
-            lo, hi = self.layout.obstacle.model.bounds()
-            self._obstacle_center = (lo + hi) / 2.0
+            if preset.walk == "through":
+                pushed = self.layout.pushed
+                T0 = pushed.T_wo if pushed is not None else np.eye(4)
+                half = 0.0
+                if pushed is not None:
+                    lo, hi = pushed.model.bounds()
+                    half = float(max(hi[0] - lo[0], hi[1] - lo[1]) / 2.0)
+                room = self.config.room
+                person, pushed_poses, self.walk_events = walk_through_path(
+                    self.frames, self.fps, self.poses, self.layout.cluster_center, T0, half, (room.width / 2, room.depth / 2),
+                    self.config.walk_through)
+                self.obstacle_poses = person
+                if pushed is not None:
+                    self.mover_poses[pushed.instance_id] = pushed_poses
+            else:
+                self.obstacle_poses = obstacle_path(self.frames, self.fps, self.config.obstacle, self.layout.cluster_center,
+                                                    self._rng(_STREAM_OBSTACLE))
+            self.mover_poses[self.layout.obstacle.instance_id] = self.obstacle_poses
+        for m in self.layout.movers:
+            lo, hi = m.model.bounds()
+            self._mover_centers[m.instance_id] = (lo + hi) / 2.0
+        self._obstacle_center = None if self.layout.obstacle is None else self._mover_centers[self.layout.obstacle.instance_id]
         # 4 images' worth of each kind of noise sample; each frame reads random windows of them
         pixels = self.intrinsics.width * self.intrinsics.height
         self._pool = self._uniform_pool = self._color_pool = None
@@ -115,8 +138,8 @@ class SyntheticSequence:
         """Object records at frame ``index`` (moving objects at their pose in that frame)."""
         out = []
         for o in self.layout.objects:
-            if o.moving:
-                out.append(object_at_pose(o, self._obstacle_center, self.obstacle_poses[index]))
+            if o.instance_id in self.mover_poses:
+                out.append(object_at_pose(o, self._mover_centers[o.instance_id], self.mover_poses[o.instance_id][index]))
             else:
                 out.append(o)
         return out
@@ -129,8 +152,9 @@ class SyntheticSequence:
         if len(soup.triangles) == 0:
             raise KeyError(f"no object with instance id {instance_id}")
         v = soup.vertices.astype(np.float64)
-        if self.obstacle_poses is not None and self.layout.obstacle.instance_id == instance_id:
-            v = v @ self.obstacle_poses[0][:3, :3].T + self.obstacle_poses[0][:3, 3]
+        if instance_id in self.mover_poses:
+            T0 = self.mover_poses[instance_id][0]
+            v = v @ T0[:3, :3].T + T0[:3, 3]
         mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(soup.triangles.astype(np.int32)))
         mesh.compute_vertex_normals()
         return mesh
@@ -138,8 +162,7 @@ class SyntheticSequence:
     def render_view(self, index: int) -> RenderedView:
         """The noise-free rendering of frame ``index`` (exact depth, masks, boxes)."""
         i = self._check(index)
-        T_wo = None if self.obstacle_poses is None else self.obstacle_poses[i]
-        return self.renderer.render(self.poses[i], self.objects_at(i), T_wo)
+        return self.renderer.render(self.poses[i], self.objects_at(i), {k: p[i] for k, p in self.mover_poses.items()})
 
     def _check(self, index: int) -> int:
         i = int(index)
@@ -158,9 +181,7 @@ class SyntheticSequence:
             depth = noisy_depth(view.depth, view.cos_incidence, self.intrinsics.fx, rng, self.config.depth_noise,
                                 self._pool, self._uniform_pool)
             color = noisy_color(view.color, self.config.depth_noise.color_sigma, rng, self._color_pool)
-        object_poses = {}
-        if self.obstacle_poses is not None:
-            object_poses[self.layout.obstacle.instance_id] = self.obstacle_poses[i].copy()
+        object_poses = {k: p[i].copy() for k, p in self.mover_poses.items()}
         return RGBDFrame(
             color=color,
             depth=depth,

@@ -20,7 +20,7 @@ from typing import Literal
 
 import numpy as np
 
-from objectfusion.synthetic.config import ObstacleConfig, TrajectoryConfig
+from objectfusion.synthetic.config import ObstacleConfig, TrajectoryConfig, WalkThroughConfig
 from objectfusion.synthetic.scene import yaw_matrix
 
 _DENSE = 4096  # curve samples per lap used to measure arc length
@@ -153,3 +153,102 @@ def obstacle_path(frames: int, fps: float, cfg: ObstacleConfig, center: np.ndarr
         poses[i, :3, :3] = yaw_matrix(yaw[i])
         poses[i, :3, 3] = (x[i], center[1] + cfg.line_offset, 0.0)
     return poses
+
+
+_NOMINAL_DURATION_S = 10.0  # the WalkThroughConfig times are given for a sequence this long
+
+
+def _horizontal(v: np.ndarray) -> np.ndarray:
+    h = np.array([v[0], v[1], 0.0])
+    return h / max(np.linalg.norm(h), 1e-9)
+
+
+def _yaw_facing(direction: np.ndarray) -> float:
+    """Yaw that turns a model's front (-y in its frame) towards the horizontal ``direction``."""
+    return float(np.arctan2(direction[0], -direction[1]))
+
+
+def walk_through_path(frames: int, fps: float, camera_poses: np.ndarray, center: np.ndarray, pushed_T_wo: np.ndarray,
+                      pushed_half_width: float, room_half: tuple[float, float], cfg: WalkThroughConfig
+                      ) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The walk of the 'walking' preset: (person T_wo (frames, 4, 4), pushed object T_wo (frames, 4, 4), events).
+
+    The person starts behind the camera's left (out of view), walks a straight line across the
+    view that passes ``cfg.pass_distance`` from where the camera is at ``cfg.pass_time_s``, at
+    ``cfg.pass_angle_deg`` to the image plane (from near left to far right, so it is seen at an
+    angle rather than in profile), then walks to the side of the pushed object
+    (a chair beside the table, at ``pushed_T_wo``) away from the cluster centre, pulls it
+    ``cfg.pull_distance`` straight away from the centre and walks off towards the room's front
+    corner on that side. It faces where it walks, and faces the chair while pulling it (it walks
+    backwards). Straight segments at constant speed; the heading is smoothed over 0.25 s.
+
+    Times scale with the sequence's duration (see WalkThroughConfig). room_half: the room's half
+    width and half depth (metres), to keep the path inside it. events: the times (seconds) of
+    'pass_start', 'pass_mid', 'pass_end', 'pull_start', 'pull_end' and 'exit', and the
+    world-frame 'pull_direction'.
+    """
+    if frames < 1:
+        raise ValueError(f"frames must be >= 1, got {frames}")
+    duration = max(frames - 1, 1) / fps
+    scale = duration / _NOMINAL_DURATION_S
+    v, L, d = cfg.speed, cfg.pass_half_length, cfg.pass_distance
+    k_pass = int(np.clip(round(cfg.pass_time_s * scale * fps), 0, frames - 1))
+    cam = camera_poses[k_pass]
+    cp = np.array([cam[0, 3], cam[1, 3], 0.0])
+    fwd, right = _horizontal(cam[:3, 2]), _horizontal(cam[:3, 0])
+    lim = np.array([room_half[0] - 0.3, room_half[1] - 0.3, 0.0])
+    inside = lambda p: np.clip(p, -lim, lim)
+
+    start = inside(cp - 0.6 * fwd - L * right)
+    alpha = np.radians(cfg.pass_angle_deg)
+    along = np.cos(alpha) * right + np.sin(alpha) * fwd  # walking direction of the crossing
+    closest = cp + d * (np.cos(alpha) * fwd - np.sin(alpha) * right)
+    a, b = closest - L * along, closest + L * along
+    chair = np.array([pushed_T_wo[0, 3], pushed_T_wo[1, 3], 0.0])
+    away = _horizontal(chair - center) if np.linalg.norm((chair - center)[:2]) > 1e-6 else right
+    grab = chair + away * (pushed_half_width + 0.2)
+    release = grab + away * cfg.pull_distance
+    leave = inside(center + np.array([np.sign(away[0] or 1.0) * room_half[0], -room_half[1], 0.0]))
+
+    t_a = cfg.pass_time_s - L / v
+    knots = [(t_a - np.linalg.norm(a - start) / v, start), (t_a, a), (cfg.pass_time_s + L / v, b)]
+    t_grab = knots[-1][0] + np.linalg.norm(grab - b) / v
+    knots.append((t_grab, grab))
+    t_pull0 = t_grab + cfg.pull_pause_s
+    knots.append((t_pull0, grab))
+    t_pull1 = t_pull0 + cfg.pull_distance / cfg.pull_speed
+    knots.append((t_pull1, release))
+    t_leave = t_pull1 + cfg.pull_pause_s
+    knots.append((t_leave, release))
+    knots.append((t_leave + np.linalg.norm(leave - release) / v, leave))
+    kt = np.array([k[0] for k in knots]) * scale
+    kp = np.stack([k[1] for k in knots])
+
+    t = np.arange(frames) / fps
+    pos = np.stack([np.interp(t, kt, kp[:, c]) for c in range(3)], axis=1)
+    # heading: where it walks; towards the chair while grabbing and pulling it
+    vel = np.gradient(pos, axis=0) * fps if frames > 1 else np.zeros_like(pos)
+    heading = np.empty(frames)
+    last = _yaw_facing(a - start)
+    for i in range(frames):
+        if t_grab * scale - 0.2 * scale <= t[i] <= t_leave * scale:
+            last = _yaw_facing(-away)
+        elif np.linalg.norm(vel[i, :2]) > 0.1 * v / max(scale, 1e-9):
+            last = _yaw_facing(vel[i])
+        heading[i] = last
+    heading = np.unwrap(heading)
+    win = max(1, int(round(0.25 * fps)))
+    if win > 1 and frames > 1:
+        padded = np.pad(heading, (win // 2, win - 1 - win // 2), mode="edge")
+        heading = np.convolve(padded, np.ones(win) / win, mode="valid")
+
+    person = np.tile(np.eye(4), (frames, 1, 1))
+    for i in range(frames):
+        person[i, :3, :3] = yaw_matrix(heading[i])
+        person[i, :3, 3] = pos[i]
+    frac = np.clip((t - t_pull0 * scale) / max((t_pull1 - t_pull0) * scale, 1e-9), 0.0, 1.0)
+    pushed = np.tile(np.asarray(pushed_T_wo, dtype=np.float64), (frames, 1, 1))
+    pushed[:, :3, 3] += frac[:, None] * cfg.pull_distance * away[None, :]
+    events = {"pass_start": t_a * scale, "pass_mid": cfg.pass_time_s * scale, "pass_end": knots[2][0] * scale,
+              "pull_start": t_pull0 * scale, "pull_end": t_pull1 * scale, "exit": kt[-1], "pull_direction": away.tolist()}
+    return person, pushed, events
