@@ -98,6 +98,10 @@ slam:
     # A surfel is in free space when it is nearer than the measured depth by more than this
     # absolute margin (metres) plus free_space_rel times the measured depth.
     free_space_rel: 0.02
+    # Also remove *stable* surfels that the live depth saw through in this many frames without re-
+    # observing them (surfels.free_space: an object that moved leaves its old place; a single
+    # frame's misregistration never removes anything). 0 = only unstable surfels are removed.
+    free_space_stable_frames: 5
     # Create new surfels only at every n-th pixel in each direction (1 = full resolution, as EF).
     new_surfel_stride: 1
     # Frames wider than this (pixels) are preprocessed and fused after halving their resolution
@@ -208,6 +212,54 @@ slam:
     # (16.6 vs 16.7 mm over 250 frames, measured with EF's 3-level schedule). Frames of at most
     # this width are unaffected.
     max_track_width: 320
+
+  # Parameters of the motion mask (see the module docstring).
+  motion_mask:
+    # Compute the motion mask and re-solve tracking / skip fusion of the pixels it flags.
+    enabled: true
+    # A live point is unexplained by the map when it is nearer than the stable model surface along
+    # its ray by more than front_abs + front_rel * z (metres; z = live depth). Far above the
+    # Kinect's noise (~1 cm at 2 m) and a pose error of a few mm, below the 0.2 m or more by which
+    # a person or a moved object stands in front of what was behind it.
+    front_abs: 0.06
+    # Depth-proportional part of the test above (fraction of z).
+    front_rel: 0.03
+    # A live point moved when its depth differs from the previous frame's at its reprojection by
+    # more than move_abs + move_rel * z (metres): 3-4 sigma of the depth noise at 2-3 m.
+    move_abs: 0.03
+    # Depth-proportional part of the test above (fraction of z).
+    move_rel: 0.015
+    # Neighbouring pixels belong to the same segment when their depths differ by less than this
+    # fraction of the depth (a depth step bounds an object) ...
+    segment_depth_rel: 0.04
+    # ... and their normals by less than this angle, degrees (a crease bounds it from the floor).
+    segment_normal_deg: 35.0
+    # A smooth segment joins a dynamic region when at least this fraction of its pixels where the
+    # map is known is unexplained by the map (a person's torso: ~0.8; the floor it stands on: ~0).
+    front_fraction: 0.5
+    # Regions smaller than this fraction of the image are ignored: slivers at object borders come
+    # from sub-pixel misregistration, not motion.
+    min_fraction: 0.002
+    # A region showed motion this frame when at least this fraction of its pixels moved.
+    moving_fraction: 0.02
+    # A region that showed no motion for this many frames is released (it stopped moving).
+    release_frames: 15
+    # A region must persist this many consecutive frames before it is masked (1 = at once).
+    confirm_frames: 2
+    # Motion is measured against the frame this many frames back (a ring buffer of depth maps and
+    # poses): a chair pulled at 0.3 m/s moves 1 cm per frame at 30 Hz, within the noise, but 5 cm
+    # over 5 frames. Points that appeared in front of what that frame saw there are unexplained as
+    # well (the map may already have absorbed a slowly moving surface).
+    history_frames: 5
+    # Pixels carried between frames through a max/min filter of this half-size (the camera moves a
+    # few pixels per frame at 320x240).
+    carry_radius: 3
+    # The final mask is grown by this many pixels (mixed depth at its border).
+    dilate_px: 2
+    # The first tracking pass of a frame leaves out the previous frame's mask grown by this many
+    # pixels (at the fusion resolution: a person crossing 1 m in front of the camera moves ~10
+    # pixels per frame at 320x240).
+    track_grow_px: 8
   # Where poses come from: "tracking" (frame-to-model ICP + RGB) or "ground_truth" (fuse with
   # frame.gt_pose, e.g. mapping with motion-capture poses; frames without gt_pose fail).
   pose_source: tracking

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from surfels.motion_mask import MotionMaskConfig
 from surfels.tracking import TrackingConfig
 
 
@@ -74,6 +75,10 @@ class FusionConfig:
     # absolute margin (metres) plus free_space_rel times the measured depth.
     free_space_margin: float = 0.03
     free_space_rel: float = 0.02
+    # Also remove *stable* surfels that the live depth saw through in this many frames without
+    # re-observing them (surfels.free_space: an object that moved leaves its old place; a single
+    # frame's misregistration never removes anything). 0 = only unstable surfels are removed.
+    free_space_stable_frames: int = 5
     # Create new surfels only at every n-th pixel in each direction (1 = full resolution, as EF).
     new_surfel_stride: int = 1
     # Frames wider than this (pixels) are preprocessed and fused after halving their resolution
@@ -117,6 +122,9 @@ class SLAMConfig:
     render: RenderConfig = field(default_factory=RenderConfig)
     # Frame-to-model tracker parameters (its ``init`` field picks the motion model).
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    # Motion mask (surfels.motion_mask): pixels of moving objects are left out of tracking (which
+    # is re-solved without them) and out of fusion.
+    motion_mask: MotionMaskConfig = field(default_factory=MotionMaskConfig)
     # Where poses come from: "tracking" (frame-to-model ICP + RGB) or "ground_truth" (fuse with
     # frame.gt_pose, e.g. mapping with motion-capture poses; frames without gt_pose fail).
     pose_source: Literal["tracking", "ground_truth"] = "tracking"

@@ -284,12 +284,16 @@ def clean_map(
     meas: Measurement | None = None,
     index: torch.Tensor | None = None,
     T_wc: np.ndarray | None = None,
+    extra: torch.Tensor | None = None,
 ) -> int:
     """Remove unstable surfels past their window and (if enabled and ``meas``/``index``/``T_wc`` are
-    given) unstable surfels in free space. Returns the number removed. Compacts every channel."""
+    given) unstable surfels in free space, and the surfels of ``extra`` ((N,) bool, e.g. stable
+    ones in free space, :mod:`surfels.free_space`). Returns the number removed. Compacts every channel."""
     if len(surfel_map) == 0:
         return 0
     drop = unstable_mask(surfel_map, frame, map_config)
+    if extra is not None:
+        drop |= extra
     if fusion.free_space_removal and meas is not None and index is not None and T_wc is not None:
         drop |= free_space_mask(surfel_map, index, meas, T_wc, frame, fusion, map_config)
     n = int(drop.sum())

@@ -19,15 +19,18 @@ With ``pose_source="ground_truth"`` the tracker is bypassed and every frame is f
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
+import cv2
 import numpy as np
 import torch
 
 from surfels.camera import Intrinsics, RGBDFrame
 from surfels.config import SLAMConfig
+from surfels.free_space import stable_free_space_mask
 from surfels.fusion import SurfelFusion, clean_map
 from surfels.map import SurfelMap
+from surfels.motion_mask import MotionMasker
 from surfels.preprocess import MeasurementBuilder, downsample_frame, fusion_intrinsics, fusion_levels
 from surfels.pyramid import level_intrinsics
 from surfels.records import MapRender
@@ -92,6 +95,10 @@ class SurfelSLAM:
         self._good_poses: list[np.ndarray] = []  # poses of fused frames, for the motion model
         self._frame = -1  # counter of frames stepped (the map's time unit)
         self._initialised = False
+        # Moving-object pixels (issue 12), at the fusion resolution.
+        self._masker = MotionMasker(self.fuse_intrinsics, config.motion_mask) if config.motion_mask.enabled else None
+        self.dynamic_mask: np.ndarray | None = None
+        """HxW bool at the fusion resolution: the last stepped frame's pixels left out of tracking and fusion."""
 
     # ------------------------------------------------------------------------------------------
 
@@ -116,13 +123,61 @@ class SurfelSLAM:
             return self._tracker.render_intrinsics()
         return self.intrinsics
 
+    def _prior_mask(self, mask: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray | None:
+        """A caller's dynamic mask at the fusion resolution (any pixel of a block counts), or None."""
+        if mask is None:
+            return None
+        m = np.asarray(mask, dtype=bool)
+        if m.shape == shape:
+            return m
+        if m.shape != (self.intrinsics.height, self.intrinsics.width):
+            raise ValueError(f"SurfelSLAM.step: dynamic_mask is {m.shape[1]}x{m.shape[0]}; expected the frame's "
+                             f"{self.intrinsics.width}x{self.intrinsics.height} or the fusion resolution {shape[1]}x{shape[0]}")
+        f = 2**self._fuse_levels
+        h, w = shape
+        return m[: h * f, : w * f].reshape(h, f, w, f).any(axis=(1, 3))
+
     def _initial_guess(self) -> np.ndarray:
         from surfels.tracking import predict_initial_pose
 
         return predict_initial_pose(self._good_poses[-2:], self.config.tracking.init)
 
-    def step(self, frame: RGBDFrame) -> FrameResult:
-        """Process one frame; returns its pose, whether it was tracked and fused, and statistics."""
+    def _track(self, frame: RGBDFrame, depth_f: np.ndarray, color_f: np.ndarray, render: MapRender, T_init: np.ndarray,
+               exclude: np.ndarray | None):
+        """One tracking solve; ``exclude`` (HxW bool at the fusion resolution, or None): pixels
+        left out (their depth is treated as missing)."""
+        if self._track_level:
+            d = depth_f if exclude is None else np.where(exclude, 0.0, depth_f).astype(np.float32)
+            return self._tracker.track(d, color_f, render, T_init, level=self._track_level)
+        d = frame.depth
+        if exclude is not None:
+            f = 2**self._fuse_levels
+            big = np.repeat(np.repeat(exclude, f, axis=0), f, axis=1)
+            full = np.zeros(d.shape, bool)
+            full[: big.shape[0], : big.shape[1]] = big[: d.shape[0], : d.shape[1]]
+            d = np.where(full, 0.0, d).astype(np.float32)
+        return self._tracker.track(d, frame.color, render, T_init)
+
+    def _motion_mask(self, meas, pose: np.ndarray, render: MapRender, prior: np.ndarray | None) -> np.ndarray:
+        """The motion mask of a frame tracked at ``pose`` against ``render`` (surfels.motion_mask)."""
+        stable = None
+        if render is not None:
+            idx = render.index
+            conf = self.map.confidence.index_select(0, idx.clamp(min=0).reshape(-1)).reshape(idx.shape)
+            stable = ((idx >= 0) & (conf >= self.config.map.confidence_threshold)).cpu().numpy()
+        z = torch.where(meas.has_depth, meas.vertex[..., 2], 0.0).cpu().numpy()
+        return self._masker.update(z, meas.normal.cpu().numpy(), meas.valid.cpu().numpy(), pose,
+                                   None if render is None else render.depth.cpu().numpy(), stable,
+                                   None if render is None else render.T_wc,
+                                   None if render is None else render.intrinsics, exclude=prior)
+
+    def step(self, frame: RGBDFrame, dynamic_mask: np.ndarray | None = None) -> FrameResult:
+        """Process one frame; returns its pose, whether it was tracked and fused, and statistics.
+
+        dynamic_mask: optional HxW bool (the frame's size, or the fusion resolution) of pixels known
+        to show moving objects (e.g. people found by a detector): they are left out of tracking and
+        fusion, as are the pixels of the motion mask (``config.motion_mask``).
+        """
         cfg = self.config
         t_start = time.perf_counter()
         self._frame += 1
@@ -147,6 +202,8 @@ class SurfelSLAM:
         ok = True
         reason = ""
         render = None
+        prior = self._prior_mask(dynamic_mask, meas.valid.shape)
+        dyn = prior
         if n_depth < cfg.tracking.min_depth_pixels:
             ok, reason = False, "no depth"
             pose = self._good_poses[-1].copy() if self._good_poses else np.eye(4)
@@ -159,25 +216,54 @@ class SurfelSLAM:
         elif not self._initialised:
             use_gt = cfg.initial_pose == "ground_truth" and frame.gt_pose is not None
             pose = np.asarray(frame.gt_pose, dtype=np.float64).copy() if use_gt else np.eye(4)
+            if self._masker is not None:
+                self._motion_mask(meas, pose, None, prior)  # the first frame: motion evidence for the next
         else:
             t = time.perf_counter()
             render = self.render_active(self._good_poses[-1], self._tracking_render_intrinsics())
             stats["ms_render"] = (time.perf_counter() - t) * 1e3
             t = time.perf_counter()
-            if self._track_level:
-                res = self._tracker.track(depth_f, color_f, render, self._initial_guess(), level=self._track_level)
-            else:
-                res = self._tracker.track(frame.depth, frame.color, render, self._initial_guess())
+            # First pass without the pixels known to move: the prior, and last frame's motion mask
+            # grown by how far a moving object may have gone since.
+            first = prior
+            if self._masker is not None and self._masker.mask.any():
+                r = cfg.motion_mask.track_grow_px
+                grown = cv2.dilate(self._masker.mask.view(np.uint8), np.ones((2 * r + 1,) * 2, np.uint8)).view(bool)
+                first = grown if first is None else (first | grown)
+            init = self._initial_guess()
+            res = self._track(frame, depth_f, color_f, render, init, first)
             stats["ms_track"] = (time.perf_counter() - t) * 1e3
+            if self._masker is not None:
+                # Motion mask at the first pass's pose (its initial guess when it failed); tracking
+                # is solved again only when the mask flags pixels the first pass used (a static
+                # scene pays for the mask alone).
+                t = time.perf_counter()
+                mask = self._motion_mask(meas, np.asarray(res.T_wc if res.ok else init, dtype=np.float64), render, prior)
+                new = mask if first is None else (mask & ~first)
+                stats["ms_dynamic"] = (time.perf_counter() - t) * 1e3
+                stats["dynamic_pixels"] = int(mask.sum())
+                if int(new.sum()) >= max(1, int(cfg.motion_mask.min_fraction * new.size)):
+                    t = time.perf_counter()
+                    excl = mask if prior is None else (mask | prior)
+                    res2 = self._track(frame, depth_f, color_f, render, init, excl)
+                    if res2.ok:
+                        res = res2
+                    stats["ms_dynamic"] += (time.perf_counter() - t) * 1e3
+                    stats["dynamic_retracked"] = True
+                dyn = mask if prior is None else (mask | prior)
             for k, v in res.stats.items():
                 if isinstance(v, (int, float, bool, str)):
                     stats[f"track_{k}"] = v
             pose, ok, reason = np.asarray(res.T_wc, dtype=np.float64), bool(res.ok), res.reason
 
         stats["fused"] = stats["new"] = stats["removed"] = 0
+        self.dynamic_mask = dyn
         if ok:
             t = time.perf_counter()
             active = self.active_mask()
+            if dyn is not None and dyn.any():
+                keep = ~torch.from_numpy(dyn).to(meas.valid.device)
+                meas = replace(meas, valid=meas.valid & keep, has_depth=meas.has_depth & keep)
             fstats = self._fusion.fuse(self.map, meas, pose, now, active)
             stats["ms_fuse"] = (time.perf_counter() - t) * 1e3
             stats["fused"], stats["new"] = fstats["fused"], fstats["new"]
@@ -185,7 +271,11 @@ class SurfelSLAM:
             self._good_poses.append(pose)
             if now % max(1, cfg.clean_every) == 0:
                 t = time.perf_counter()
-                stats["removed"] = clean_map(self.map, now, cfg.map, cfg.fusion, meas, fstats["index"], pose)
+                extra = None
+                if cfg.fusion.free_space_stable_frames > 0:
+                    extra = stable_free_space_mask(self.map, fstats["index"], meas, pose, now, cfg.fusion, cfg.map,
+                                                   cfg.fusion.free_space_stable_frames, dyn)
+                stats["removed"] = clean_map(self.map, now, cfg.map, cfg.fusion, meas, fstats["index"], pose, extra)
                 stats["ms_clean"] = (time.perf_counter() - t) * 1e3
 
         self._timestamps.append(float(frame.timestamp))

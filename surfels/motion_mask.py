@@ -1,0 +1,268 @@
+"""Geometric motion evidence: which live pixels belong to something that moves (issue 12).
+
+A moving object corrupts the pose (its pixels pull the alignment) and smears into the map. The
+dynamic-SLAM paper (../shared/papers/dynamic-monocular-slam) masks moving regions before tracking
+and mapping from motion evidence that camera motion and sensor noise do not explain, rather than
+from class priors alone (a chair pushed by a person is "static" by class but moves). Here the
+evidence is geometric and per frame, at the fusion resolution, after a first tracking pass:
+
+1. *Not explained by the static map*: the live point lies in front of the stable surface the map
+   predicts along its ray by more than ``front_abs + front_rel * z`` (the map saw through that
+   space, so a static surface cannot be there). Only stable model surfels count: the map's
+   unstable surfels may be a moving object's own first samples.
+2. *Moving*: reprojected into the frame ``history_frames`` back with the tracked camera motion,
+   the live point's depth disagrees with what that frame measured there by more than
+   ``move_abs + move_rel * z`` (the geometric form of the paper's flow residual: a static point
+   lands where it was; a moving surface does not, at least at its edges and wherever its depth
+   varies).
+3. *Regions*: pixels are grouped into smooth segments (4-connected, bounded by depth steps and
+   normal creases: a person's feet or a chair's legs crease against the floor) with
+   ``cv2.connectedComponentsWithStats``. A segment is a candidate when at least ``front_fraction``
+   of it is unexplained (1) and it showed motion (2) within the last ``release_frames`` frames;
+   it is dynamic once it has been a candidate for ``confirm_frames`` consecutive frames. Segment
+   histories are carried from frame to frame per pixel (the camera moves a few pixels per frame;
+   a small dilation bridges that), so no object identities are needed.
+4. An object that stops (the pulled chair) shows no motion for ``release_frames`` frames and is
+   released: it is fused again and becomes part of the static map at its new place (the old
+   place is cleaned by the free-space test, :mod:`surfels.free_space`).
+
+Everything is vectorised numpy / OpenCV on (H, W) arrays at the fusion resolution (320x240 for
+640x480 frames); a static scene costs one reprojection, one connected-components pass and a few
+bincounts per frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from collections import deque
+
+import cv2
+import numpy as np
+
+from surfels.camera import Intrinsics
+
+_NEVER = 1 << 20  # "frames since motion" of a pixel that never showed motion
+
+
+@dataclass
+class MotionMaskConfig:
+    """Parameters of the motion mask (see the module docstring)."""
+
+    # Compute the motion mask and re-solve tracking / skip fusion of the pixels it flags.
+    enabled: bool = True
+    # A live point is unexplained by the map when it is nearer than the stable model surface along
+    # its ray by more than front_abs + front_rel * z (metres; z = live depth). Far above the
+    # Kinect's noise (~1 cm at 2 m) and a pose error of a few mm, below the 0.2 m or more by
+    # which a person or a moved object stands in front of what was behind it.
+    front_abs: float = 0.06
+    # Depth-proportional part of the test above (fraction of z).
+    front_rel: float = 0.03
+    # A live point moved when its depth differs from the previous frame's at its reprojection by
+    # more than move_abs + move_rel * z (metres): 3-4 sigma of the depth noise at 2-3 m.
+    move_abs: float = 0.03
+    # Depth-proportional part of the test above (fraction of z).
+    move_rel: float = 0.015
+    # Neighbouring pixels belong to the same segment when their depths differ by less than this
+    # fraction of the depth (a depth step bounds an object) ...
+    segment_depth_rel: float = 0.04
+    # ... and their normals by less than this angle, degrees (a crease bounds it from the floor).
+    segment_normal_deg: float = 35.0
+    # A smooth segment joins a dynamic region when at least this fraction of its pixels where the
+    # map is known is unexplained by the map (a person's torso: ~0.8; the floor it stands on: ~0).
+    front_fraction: float = 0.5
+    # Regions smaller than this fraction of the image are ignored: slivers at object borders come
+    # from sub-pixel misregistration, not motion.
+    min_fraction: float = 0.002
+    # A region showed motion this frame when at least this fraction of its pixels moved.
+    moving_fraction: float = 0.02
+    # A region that showed no motion for this many frames is released (it stopped moving).
+    release_frames: int = 15
+    # A region must persist this many consecutive frames before it is masked (1 = at once).
+    confirm_frames: int = 2
+    # Motion is measured against the frame this many frames back (a ring buffer of depth maps and
+    # poses): a chair pulled at 0.3 m/s moves 1 cm per frame at 30 Hz, within the noise, but 5 cm
+    # over 5 frames. Points that appeared in front of what that frame saw there are unexplained
+    # as well (the map may already have absorbed a slowly moving surface).
+    history_frames: int = 5
+    # Pixels carried between frames through a max/min filter of this half-size (the camera moves
+    # a few pixels per frame at 320x240).
+    carry_radius: int = 3
+    # The final mask is grown by this many pixels (mixed depth at its border).
+    dilate_px: int = 2
+    # The first tracking pass of a frame leaves out the previous frame's mask grown by this many
+    # pixels (at the fusion resolution: a person crossing 1 m in front of the camera moves ~10
+    # pixels per frame at 320x240).
+    track_grow_px: int = 8
+
+
+@dataclass
+class MotionEvidence:
+    """One frame's evidence maps (HxW, fusion resolution), for inspection and tests.
+
+    front: unexplained by the stable map. moving: disagrees with the previous frame.
+    segments: int32 segment labels (0 = a segment border or no depth). mask: the dynamic mask.
+    """
+
+    front: np.ndarray
+    moving: np.ndarray
+    segments: np.ndarray
+    mask: np.ndarray
+
+
+class MotionMasker:
+    """Per-frame motion mask with its short history (one instance per sequence).
+
+    intrinsics: the camera of the depth maps it is given (the fusion resolution).
+    """
+
+    def __init__(self, intrinsics: Intrinsics, config: MotionMaskConfig) -> None:
+        self.intrinsics = intrinsics
+        self.config = config
+        h, w = intrinsics.height, intrinsics.width
+        self._ray_x = ((np.arange(w, dtype=np.float32) - intrinsics.cx) / intrinsics.fx)[None, :]
+        self._ray_y = ((np.arange(h, dtype=np.float32) - intrinsics.cy) / intrinsics.fy)[:, None]
+        self._history: deque = deque(maxlen=max(1, config.history_frames))  # (depth, T_wc), oldest first
+        # float32 maps: OpenCV's min / max filters take no int32
+        self._since_motion = np.full((h, w), _NEVER, np.float32)
+        self._streak = np.zeros((h, w), np.float32)
+        self.mask = np.zeros((h, w), bool)
+        self.last: MotionEvidence | None = None
+
+    # ---------------------------------------------------------------------------------- helpers
+
+    def _points(self, depth: np.ndarray) -> np.ndarray:
+        """(3, H, W) camera-frame points of an HxW depth map."""
+        return np.stack([depth * self._ray_x, depth * self._ray_y, depth])
+
+    @staticmethod
+    def _sample(points_c: np.ndarray, T_ac: np.ndarray, K: Intrinsics, depth_a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Points (3, H, W) of camera c moved into camera a (T_ac) and projected: (their z in a,
+        camera a's depth at the nearest pixel, 0 where outside or behind)."""
+        R, t = T_ac[:3, :3].astype(np.float32), T_ac[:3, 3].astype(np.float32)
+        x, y, zc = points_c
+        p = [R[k, 0] * x + R[k, 1] * y + R[k, 2] * zc + t[k] for k in range(3)]  # cheaper than tensordot
+        z = p[2]
+        ok = z > 1e-3
+        inv = np.float32(1.0) / np.where(ok, z, np.float32(1.0))
+        u = np.rint(K.fx * p[0] * inv + K.cx)
+        v = np.rint(K.fy * p[1] * inv + K.cy)
+        ok &= (u >= 0) & (u < depth_a.shape[1]) & (v >= 0) & (v < depth_a.shape[0])
+        idx = np.where(ok, v * depth_a.shape[1] + u, 0).astype(np.int64)
+        return z, np.where(ok, depth_a.reshape(-1)[idx], np.float32(0.0))
+
+    def _segments(self, depth: np.ndarray, normal: np.ndarray, valid: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+        """Smooth segments of the live frame: (count, labels HxW int32 with 0 = border, areas)."""
+        cfg = self.config
+        cos_thr = np.float32(np.cos(np.radians(cfg.segment_normal_deg)))
+        inner = valid.copy()
+        for axis in (0, 1):
+            a = [slice(None)] * 2
+            b = [slice(None)] * 2
+            a[axis], b[axis] = slice(1, None), slice(None, -1)
+            a, b = tuple(a), tuple(b)
+            step = np.abs(depth[a] - depth[b]) > cfg.segment_depth_rel * np.minimum(depth[a], depth[b])
+            crease = (normal[a] * normal[b]).sum(axis=-1) < cos_thr
+            cut = step | crease | ~valid[a] | ~valid[b]
+            inner[a] &= ~cut
+            inner[b] &= ~cut
+        n, labels = cv2.connectedComponents(inner.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+        return n, labels, np.bincount(labels.ravel(), minlength=n)
+
+    # ---------------------------------------------------------------------------------- update
+
+    def update(self, depth: np.ndarray, normal: np.ndarray, valid: np.ndarray, T_wc: np.ndarray,
+               model_depth: np.ndarray | None = None, model_stable: np.ndarray | None = None,
+               model_T_wc: np.ndarray | None = None, model_intrinsics: Intrinsics | None = None,
+               exclude: np.ndarray | None = None) -> np.ndarray:
+        """The dynamic mask (HxW bool) of a frame tracked at ``T_wc``.
+
+        depth: HxW float32 metres (0 = none); normal: HxWx3 camera-frame unit normals; valid: HxW
+        bool pixels with depth and normal (all at this masker's intrinsics). model_depth /
+        model_stable: the map rendered from ``model_T_wc`` with ``model_intrinsics`` (any size):
+        camera-frame depth (0 = none) and whether the surfel seen is stable; None = no map yet.
+        exclude: HxW bool pixels already known to be dynamic (e.g. a class prior): they are not
+        used as motion evidence of other segments but are not masked by this function.
+        """
+        cfg = self.config
+        h, w = depth.shape
+        depth = np.ascontiguousarray(depth, np.float32)
+        pts = self._points(depth)
+        has = depth > 0
+
+        front = np.zeros((h, w), bool)
+        known = np.zeros((h, w), bool)  # a stable model surface to compare with
+        if model_depth is not None and model_T_wc is not None:
+            K_m = model_intrinsics or self.intrinsics
+            T_mc = np.linalg.inv(model_T_wc) @ T_wc
+            stable_depth = np.where(model_stable, model_depth, 0.0) if model_stable is not None else model_depth
+            z_in_m, z_model = self._sample(pts, T_mc, K_m, np.asarray(stable_depth, np.float32))
+            known = has & (z_model > 0)
+            front = known & (z_model - z_in_m > cfg.front_abs + cfg.front_rel * depth)
+
+        moving = np.zeros((h, w), bool)
+        if self._history:
+            old_depth, old_pose = self._history[0]
+            T_oc = np.linalg.inv(old_pose) @ T_wc
+            z_in_o, z_old = self._sample(pts, T_oc, self.intrinsics, old_depth)
+            seen = has & (z_old > 0)
+            moving = seen & (np.abs(z_old - z_in_o) > cfg.move_abs + cfg.move_rel * depth)
+            # appeared in front of what the older frame measured along the same ray
+            front |= seen & (z_old - z_in_o > cfg.front_abs + cfg.front_rel * depth)
+        if exclude is not None:
+            front &= ~exclude
+            moving &= ~exclude
+        min_px = max(1, int(cfg.min_fraction * h * w))
+        k3 = np.ones((3, 3), np.uint8)
+        k_carry = np.ones((2 * cfg.carry_radius + 1,) * 2, np.uint8)
+        # Histories carried from the previous frame: frames since the pixel's region last moved
+        # (a min filter) and how many consecutive frames it was a candidate (a max filter).
+        since_prev = cv2.erode(self._since_motion, k_carry) if cfg.carry_radius > 0 else self._since_motion
+        streak_prev = cv2.dilate(self._streak, k_carry) if cfg.carry_radius > 0 else self._streak
+
+        # Regions of unexplained pixels: the model render has holes (a point render at the map's
+        # density), so the front map is closed first; an opening then drops border slivers.
+        blob_px = cv2.morphologyEx(cv2.morphologyEx(front.view(np.uint8), cv2.MORPH_CLOSE, k3), cv2.MORPH_OPEN, k3)
+        blob_px = blob_px.view(bool) & has
+        nb, blobs = cv2.connectedComponents(blob_px.view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+        fb = blobs.ravel()
+        b_area = np.bincount(fb, minlength=nb)
+        b_moving = np.bincount(fb, weights=moving.ravel(), minlength=nb)
+        b_since = np.full(nb, _NEVER, np.float64)
+        np.minimum.at(b_since, fb, since_prev.ravel())
+        b_streak = np.zeros(nb, np.float64)
+        np.maximum.at(b_streak, fb, streak_prev.ravel())
+        big = b_area >= min_px
+        moved_now = big & (b_moving >= np.maximum(cfg.moving_fraction * b_area, 1.0))
+        b_since = np.where(moved_now, 0.0, np.minimum(b_since + 1.0, _NEVER))
+        candidate = big & (b_since <= cfg.release_frames)
+        candidate[0] = False  # label 0: not unexplained
+        b_streak = np.where(candidate, b_streak + 1.0, 0.0)
+        dynamic = candidate & (b_streak >= cfg.confirm_frames)
+        mask = dynamic[blobs]
+
+        # Growth: the smooth segments that a dynamic region mostly explains (where the map is
+        # known there) join it, so the parts of a moving object that happen to lie close to the
+        # surface behind them (or over holes of the map) are masked as well.
+        n, labels, area = self._segments(depth, normal, valid)
+        if mask.any():
+            flat = labels.ravel()
+            s_known = np.bincount(flat, weights=known.ravel(), minlength=n)
+            s_front = np.bincount(flat, weights=front.ravel(), minlength=n)
+            s_dyn = np.bincount(flat, weights=mask.ravel(), minlength=n)
+            grow = (area >= min_px) & (s_dyn >= min_px / 2) & (
+                (s_front >= cfg.front_fraction * np.maximum(s_known, 1.0)) | (s_dyn >= cfg.front_fraction / 2 * area))
+            grow[0] = False
+            mask |= grow[labels]
+        if cfg.dilate_px > 0 and mask.any():
+            mask = cv2.dilate(mask.view(np.uint8), np.ones((2 * cfg.dilate_px + 1,) * 2, np.uint8)).view(bool) & has
+
+        since = b_since[blobs].astype(np.float32)
+        since[blobs == 0] = _NEVER
+        self._since_motion = since
+        streak = b_streak[blobs].astype(np.float32)
+        self._streak = streak
+        self._history.append((depth, np.asarray(T_wc, dtype=np.float64).copy()))
+        self.mask = mask
+        self.last = MotionEvidence(front=front, moving=moving, segments=labels, mask=mask)
+        return mask
