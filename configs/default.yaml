@@ -543,6 +543,27 @@ segmentation:
   # A surfel whose lambda is below this counts as unlabelled (its label keeps contradicting).
   min_lambda: 0.0
 
+# Class priors of the dynamic mask.
+dynamic:
+  # Mask the pixels of detected objects of the classes below in tracking and fusion.
+  enabled: true
+  # COCO classes that move by nature (people and animals; vehicles for outdoor recordings).
+  classes: [person, dog, cat, bird, horse, sheep, cow, bicycle, motorcycle, car, bus, truck]
+  # Boxes below this detector score are ignored.
+  min_score: 0.4
+  # Pixels within depth_band_abs + depth_band_rel * z (metres) of the object's depth belong to it
+  # (a person is ~0.3-0.5 m deep).
+  depth_band_abs: 0.35
+  # Depth-proportional part of the band (fraction of z).
+  depth_band_rel: 0.05
+  # The object's depth is read in the box's central part: this fraction of its width and height.
+  core_fraction: 0.5
+  # Boxes are kept this many frames after their detection (detections run every few frames).
+  hold_frames: 10
+  # A kept box grows by this many pixels per frame on every side (at the frame's resolution; a
+  # person crossing 1 m from the camera moves ~20 pixels per frame at 640x480).
+  grow_px: 12.0
+
 # OpenCV GrabCut inside each box (GC_INIT_WITH_RECT), one box at a time on a crop.
 grabcut:
   # GrabCut iterations per box (EM rounds of its colour GMMs + graph cut). Count.

@@ -16,6 +16,7 @@ from surfels.config import SLAMConfig
 from objectfusion import configuration
 from objectfusion.baselines.config import GrabCutConfig
 from objectfusion.datasets.base import DatasetConfig
+from objectfusion.dynamic.class_prior import ClassPriorConfig
 from objectfusion.labelling.config import LabellingConfig, SegmentationConfig
 from objectfusion.targets.config import TargetMapConfig
 
@@ -40,6 +41,8 @@ class RunConfig:
     targets: TargetMapConfig = field(default_factory=TargetMapConfig)
     labelling: LabellingConfig = field(default_factory=LabellingConfig)
     segmentation: SegmentationConfig = field(default_factory=SegmentationConfig)
+    # Class priors of the dynamic mask (objectfusion.dynamic); the motion evidence is slam.motion_mask.
+    dynamic: ClassPriorConfig = field(default_factory=ClassPriorConfig)
     grabcut: GrabCutConfig = field(default_factory=GrabCutConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
 

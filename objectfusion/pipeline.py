@@ -28,6 +28,7 @@ from surfels.render import render_map
 from surfels.slam import FrameResult, SurfelSLAM
 
 from objectfusion.config import RunConfig, slam_config
+from objectfusion.dynamic.class_prior import ClassPriorMasker
 from objectfusion.image_scale import scale_boxes, upsample_nearest
 from objectfusion.labelling.labeller import SemanticLabeller, map_target_geometries
 from objectfusion.labelling.map_channels import ensure_label_channels, label_state, surfel_positions
@@ -94,6 +95,8 @@ class ObjectFusionPipeline:
                                                 every_n=d.every_n, asynchronous=d.asynchronous, allow=d.allow, deny=d.deny)
         self.targets = GlobalTargetMap(config.targets)
         self.labeller = SemanticLabeller(config.labelling)
+        # Pixels of detected people, pets, ... are left out of tracking and fusion (issue 12).
+        self.class_prior = ClassPriorMasker(config.dynamic)
         self.strategies = segmentation_strategies
         self.timings: dict[str, list[float]] = defaultdict(list)
         self.tracking_failures: list[tuple[int, str]] = []
@@ -107,11 +110,17 @@ class ObjectFusionPipeline:
     def step(self, frame: RGBDFrame) -> tuple[FrameResult, list[ProcessedFrame]]:
         """Process one frame; returns the SLAM result and the frames whose detections finished now."""
         t0 = time.perf_counter()
-        result = self.slam.step(frame)
+        prior = self.class_prior.mask(frame.depth, frame.index) if self.scheduler is not None else None
+        prior_ms = (time.perf_counter() - t0) * 1e3
+        t0 = time.perf_counter()
+        result = self.slam.step(frame, dynamic_mask=prior)
         self.timings["slam_ms"].append((time.perf_counter() - t0) * 1e3)
         for key, value in result.stats.items():
             if key.startswith("ms_"):
                 self.timings[f"slam.{key[3:]}_ms"].append(float(value))
+        # Cost of the dynamic-scene handling: the class-prior mask plus the engine's motion mask
+        # and re-solve (also inside slam_ms).
+        self.timings["dynamic_ms"].append(prior_ms + float(result.stats.get("ms_dynamic", 0.0)))
         if not result.tracking_ok:
             self.tracking_failures.append((frame.index, result.reason))
         if self.scheduler is None:
@@ -142,6 +151,7 @@ class ObjectFusionPipeline:
         self.timings["detector_ms"].append(batch.ms)
         t0 = time.perf_counter()
         fused = self.targets.update(batch.detections, pending.depth, pending.pose, self.intrinsics, batch.frame_index)
+        self.class_prior.update_boxes(fused, batch.frame_index)
         t1 = time.perf_counter()
         self.timings["targets_ms"].append((t1 - t0) * 1e3)
         for b in fused:

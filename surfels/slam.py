@@ -240,7 +240,7 @@ class SurfelSLAM:
                 t = time.perf_counter()
                 mask = self._motion_mask(meas, np.asarray(res.T_wc if res.ok else init, dtype=np.float64), render, prior)
                 new = mask if first is None else (mask & ~first)
-                stats["ms_dynamic"] = (time.perf_counter() - t) * 1e3
+                stats["ms_dynamic"] = stats["ms_dynamic_mask"] = (time.perf_counter() - t) * 1e3
                 stats["dynamic_pixels"] = int(mask.sum())
                 if int(new.sum()) >= max(1, int(cfg.motion_mask.min_fraction * new.size)):
                     t = time.perf_counter()

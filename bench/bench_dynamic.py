@@ -1,0 +1,137 @@
+"""Benchmark (issue 12): dynamic scenes with and without the motion mask.
+
+Per dataset, SurfelSLAM runs twice on the same frames: motion mask and stable free-space removal
+on (today's defaults) and off. Printed per run: ATE RMSE (rigid alignment, TUM definition),
+frames the tracker rejected, the mean cost of the motion mask per frame (``ms_dynamic_mask``), the
+mean cost of the re-solve (frames that needed it), frames re-tracked, the mean share of the frame
+that was masked, and the mean of tracking alone (``ms_track``) as the baseline of the same run.
+
+Synthetic datasets also report the map against the ground-truth geometry: ``ghost`` surfels (more
+than 5 cm from every static surface and from the moved chair at its final place: the person's
+smear) and ``old_chair`` surfels (inside the chair's box at its first place, more than 5 cm from
+the chair at its final place and from everything static).
+
+    .venv/bin/python bench/bench_dynamic.py [--data walking,multi,tum] [--frames 300] [--seed 0]
+
+``multi`` with the same seed is the person-free run of ``walking``'s camera path. Timings are
+wall-clock on whatever machine runs it (printed in the header); compare them only within a run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+from pathlib import Path
+
+import surfels  # noqa: F401  (sets OMP_WAIT_POLICY before torch loads)
+import numpy as np
+
+from surfels import SLAMConfig, SurfelSLAM
+from surfels.evaluation import ate_rmse
+
+DEFAULT_TUM = Path(__file__).resolve().parents[2] / "shared" / "data" / "tum_fr1_xyz_250"
+
+
+def frames_of(name: str, n: int, seed: int):
+    if name == "tum":
+        from objectfusion.datasets import DatasetConfig, open_dataset
+        from surfels.trajectory import read_tum_trajectory
+
+        ds = open_dataset(DEFAULT_TUM, DatasetConfig(max_frames=n or None))
+        frames = list(ds)
+        for f in frames:
+            f.gt_pose = None
+        stamps, poses = read_tum_trajectory(DEFAULT_TUM / "groundtruth.txt")
+        return frames, ds.intrinsics, stamps, poses, None
+    from objectfusion.synthetic import SyntheticSequence
+
+    seq = SyntheticSequence(name, frames=n, seed=seq_seed(seed))
+    return seq, seq.intrinsics, seq.timestamps, seq.poses, seq
+
+
+def seq_seed(seed: int) -> int:
+    return seed
+
+
+def map_vs_truth(slam: SurfelSLAM, seq) -> dict:
+    """Ghost and old-chair surfel counts of a synthetic run's final map (see the module docstring)."""
+    import open3d as o3d
+    import open3d.core as o3c
+
+    from objectfusion.synthetic.scene import _soup, PlacedModel
+
+    lay = seq.layout
+    placed = list(lay.placed)
+    chair_final = None
+    if lay.pushed is not None:
+        T_final = seq.mover_poses[lay.pushed.instance_id][-1]
+        chair_final = PlacedModel(lay.pushed.model, T_final, lay.pushed.instance_id, lay.pushed.class_label)
+        placed.append(chair_final)
+    soup = _soup(placed)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3c.Tensor(soup.vertices), o3c.Tensor(soup.triangles))
+    pos = slam.map.position.cpu().numpy().astype(np.float32)
+    dist = scene.compute_distance(o3c.Tensor(pos)).numpy()
+    ghost = dist > 0.05
+    out = {"surfels": int(len(pos)), "ghost": int(ghost.sum())}
+    if lay.pushed is not None:
+        obj0 = next(o for o in seq.objects if o.instance_id == lay.pushed.instance_id)
+        local = (pos - obj0.center) @ obj0.rotation
+        inside = np.all(np.abs(local) <= obj0.extent / 2 + 0.02, axis=1)
+        out["old_chair"] = int((inside & ghost).sum())
+    return out
+
+
+def run_once(name: str, n: int, seed: int, masked: bool) -> dict:
+    frames, K, gt_t, gt_P, seq = frames_of(name, n, seed)
+    cfg = SLAMConfig()
+    cfg.initial_pose = "ground_truth" if seq is not None else "identity"
+    cfg.motion_mask.enabled = masked
+    if not masked:
+        cfg.fusion.free_space_stable_frames = 0
+    slam = SurfelSLAM(cfg, K)
+    mask_ms, retrack_ms, track_ms, share, fails, retracked = [], [], [], [], 0, 0
+    t0 = time.perf_counter()
+    for f in frames:
+        r = slam.step(f)
+        fails += not r.tracking_ok
+        s = r.stats
+        if "ms_track" in s:
+            track_ms.append(s["ms_track"])
+        if "ms_dynamic_mask" in s:
+            mask_ms.append(s["ms_dynamic_mask"])
+            share.append(s.get("dynamic_pixels", 0) / slam.dynamic_mask.size)
+            if s.get("dynamic_retracked"):
+                retracked += 1
+                retrack_ms.append(s["ms_dynamic"] - s["ms_dynamic_mask"])
+    wall = time.perf_counter() - t0
+    ts, P = slam.trajectory()
+    res = {"data": name, "masked": masked, "ate_mm": 1e3 * ate_rmse(ts, P, gt_t, gt_P)["ate_rmse_m"], "fails": fails,
+           "frames": len(ts), "mask_ms": float(np.mean(mask_ms)) if mask_ms else 0.0,
+           "retrack_ms": float(np.mean(retrack_ms)) if retrack_ms else 0.0, "retracked": retracked,
+           "track_ms": float(np.mean(track_ms)) if track_ms else 0.0,
+           "masked_share": float(np.mean(share)) if share else 0.0, "wall_s": wall}
+    if seq is not None:
+        res.update(map_vs_truth(slam, seq))
+    return res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--data", default="walking,multi,tum")
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    print(f"# bench_dynamic on {platform.node()} ({platform.processor() or platform.machine()}), frames={args.frames} seed={args.seed}")
+    cols = ["data", "masked", "ate_mm", "fails", "mask_ms", "track_ms", "retrack_ms", "retracked", "masked_share", "ghost",
+            "old_chair", "surfels", "wall_s"]
+    print(" ".join(f"{c:>12}" for c in cols), flush=True)
+    for name in args.data.split(","):
+        for masked in (False, True):
+            r = run_once(name, args.frames, args.seed, masked)
+            print(" ".join(f"{(f'{r[c]:.3f}' if isinstance(r.get(c), float) else str(r.get(c, '-'))):>12}" for c in cols), flush=True)
+
+
+if __name__ == "__main__":
+    main()

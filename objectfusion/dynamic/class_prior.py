@@ -1,0 +1,102 @@
+"""Class-prior dynamic mask: boxes of classes that move by nature, refined to the object's pixels.
+
+A box holds much background; masking it whole would throw away the static scene behind a person.
+So each box of a dynamic class is refined with depth: the object is the nearest large mode of the
+depths inside the box's central part (people and pets stand in front of what is behind them),
+and the mask is the box's pixels within ``depth_band_abs + depth_band_rel * z`` of that depth.
+
+Boxes come from the detector every few frames (and late, on a worker thread); between detections
+the last boxes of each class are kept for ``hold_frames`` frames, widened by ``grow_px`` per frame
+so that a walking person stays inside.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class ClassPriorConfig:
+    """Class priors of the dynamic mask."""
+
+    # Mask the pixels of detected objects of the classes below in tracking and fusion.
+    enabled: bool = True
+    # COCO classes that move by nature (people and animals; vehicles for outdoor recordings).
+    classes: tuple[str, ...] = ("person", "dog", "cat", "bird", "horse", "sheep", "cow", "bicycle", "motorcycle",
+                                "car", "bus", "truck")
+    # Boxes below this detector score are ignored.
+    min_score: float = 0.4
+    # Pixels within depth_band_abs + depth_band_rel * z (metres) of the object's depth belong to it
+    # (a person is ~0.3-0.5 m deep).
+    depth_band_abs: float = 0.35
+    # Depth-proportional part of the band (fraction of z).
+    depth_band_rel: float = 0.05
+    # The object's depth is read in the box's central part: this fraction of its width and height.
+    core_fraction: float = 0.5
+    # Boxes are kept this many frames after their detection (detections run every few frames).
+    hold_frames: int = 10
+    # A kept box grows by this many pixels per frame on every side (at the frame's resolution; a
+    # person crossing 1 m from the camera moves ~20 pixels per frame at 640x480).
+    grow_px: float = 12.0
+
+
+def class_prior_mask(boxes, depth: np.ndarray, config: ClassPriorConfig, grow: float = 0.0) -> np.ndarray:
+    """HxW bool: pixels of the dynamic-class objects in ``boxes`` (objects with x_left, y_top, width,
+    height in pixels of ``depth``, label and score; e.g. ``objectfusion.targets.boxes.Box``).
+
+    depth: HxW float32 metres (0 = none). grow: pixels added to every side of every box.
+    """
+    h, w = depth.shape
+    mask = np.zeros((h, w), bool)
+    classes = set(config.classes)
+    for b in boxes:
+        if b.label not in classes or b.score < config.min_score:
+            continue
+        x0 = int(max(0, np.floor(b.x_left - grow)))
+        y0 = int(max(0, np.floor(b.y_top - grow)))
+        x1 = int(min(w, np.ceil(b.x_left + b.width + grow)))
+        y1 = int(min(h, np.ceil(b.y_top + b.height + grow)))
+        if x1 <= x0 or y1 <= y0:
+            continue
+        win = depth[y0:y1, x0:x1]
+        cw, ch = (x1 - x0) * config.core_fraction / 2, (y1 - y0) * config.core_fraction / 2
+        cx, cy = (x1 - x0) / 2, (y1 - y0) / 2
+        core = win[int(cy - ch): int(np.ceil(cy + ch)), int(cx - cw): int(np.ceil(cx + cw))]
+        z = core[core > 0]
+        if z.size == 0:
+            continue
+        # the nearest depth mode holding at least a fifth of the core (histogram in 5 cm bins)
+        bins = np.arange(z.min(), z.max() + 0.1, 0.05)
+        hist, edges = np.histogram(z, bins=bins) if len(bins) > 1 else (np.array([z.size]), np.array([z.min(), z.min() + 0.05]))
+        k = int(np.flatnonzero(hist >= 0.2 * hist.max())[0])
+        z_obj = float(np.median(z[(z >= edges[k]) & (z <= edges[k + 1])]))
+        band = config.depth_band_abs + config.depth_band_rel * z_obj
+        mask[y0:y1, x0:x1] |= (win > 0) & (np.abs(win - z_obj) <= band)
+    return mask
+
+
+@dataclass
+class ClassPriorMasker:
+    """Keeps the latest dynamic-class boxes between detections and masks each frame with them."""
+
+    config: ClassPriorConfig
+    _boxes: list = field(default_factory=list)
+    _frame: int = -1
+
+    def update_boxes(self, boxes, frame_index: int) -> None:
+        """Boxes detected on frame ``frame_index`` (replacing the kept ones)."""
+        classes = set(self.config.classes)
+        self._boxes = [b for b in boxes if b.label in classes and b.score >= self.config.min_score]
+        self._frame = int(frame_index)
+
+    def mask(self, depth: np.ndarray, frame_index: int) -> np.ndarray | None:
+        """The frame's class-prior mask, or None when there is nothing to mask."""
+        if not self.config.enabled or not self._boxes:
+            return None
+        age = int(frame_index) - self._frame
+        if age > self.config.hold_frames or age < 0:
+            return None
+        m = class_prior_mask(self._boxes, depth, self.config, grow=self.config.grow_px * age)
+        return m if m.any() else None

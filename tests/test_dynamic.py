@@ -1,0 +1,134 @@
+"""Dynamic scenes (issue 12): motion mask, class-prior mask, free-space removal of stable surfels."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d.core as o3c
+import pytest
+import torch
+
+from surfels import SLAMConfig, SurfelSLAM
+from surfels.config import FusionConfig, MapConfig
+from surfels.free_space import stable_free_space_mask
+from surfels.map import SurfelMap
+from surfels.preprocess import MeasurementBuilder
+from surfels.render import render_index
+from objectfusion.dynamic import ClassPriorConfig, ClassPriorMasker, class_prior_mask
+from tests.dynamic_scene import INTR, room_frames
+
+
+def _run(frames, masked: bool) -> tuple[SurfelSLAM, list[float]]:
+    cfg = SLAMConfig()
+    cfg.initial_pose = "ground_truth"
+    cfg.motion_mask.enabled = masked
+    slam = SurfelSLAM(cfg, INTR)
+    share = []
+    for f in frames:
+        r = slam.step(f)
+        assert r.tracking_ok, (f.index, r.reason)
+        share.append(0.0 if slam.dynamic_mask is None else float(slam.dynamic_mask.mean()))
+    return slam, share
+
+
+def _ghosts(slam: SurfelSLAM, static_scene) -> int:
+    """Surfels more than 3 cm from every static surface."""
+    pos = slam.map.position.numpy().astype(np.float32)
+    return int((static_scene.compute_distance(o3c.Tensor(pos)).numpy() > 0.03).sum())
+
+
+def _max_error(slam: SurfelSLAM, frames) -> float:
+    _, P = slam.trajectory()
+    return float(np.linalg.norm(P[:, :3, 3] - np.stack([f.gt_pose for f in frames])[:, :3, 3], axis=1).max())
+
+
+def test_a_moving_box_is_masked_and_leaves_no_surfels():
+    frames, _, static, _ = room_frames(40, box_speed=0.03, camera_moves=True)
+    plain, _ = _run(frames, masked=False)
+    slam, share = _run(frames, masked=True)
+    smear = _ghosts(plain, static)
+    assert smear > 300  # without the mask the box smears into the map
+    assert _ghosts(slam, static) <= 0.06 * smear  # with it, only its first unconfirmed frames' surfels may remain
+    # the box covers ~10 % of the view: once confirmed it is masked in every frame
+    assert min(share[5:]) > 0.05
+    assert _max_error(slam, frames) < 0.003
+
+
+def test_a_static_sequence_keeps_the_motion_mask_empty():
+    frames, _, static, _ = room_frames(40, box_speed=None, camera_moves=True)
+    slam, share = _run(frames, masked=True)
+    assert max(share) < 0.002
+    assert _ghosts(slam, static) == 0
+    assert _max_error(slam, frames) < 0.003
+
+
+@dataclass
+class _Box:
+    x_left: float
+    y_top: float
+    width: float
+    height: float
+    label: str
+    score: float = 0.9
+
+
+def test_class_prior_mask_follows_the_configured_classes_and_the_objects_depth():
+    depth = np.full((120, 160), 3.0, np.float32)
+    depth[30:100, 40:70] = 1.5  # a person 1.5 m away in front of a wall at 3 m
+    depth[40:90, 100:130] = 2.0  # a chair
+    boxes = [_Box(30, 20, 50, 90, "person"), _Box(95, 35, 40, 60, "chair")]
+    cfg = ClassPriorConfig()
+    m = class_prior_mask(boxes, depth, cfg)
+    person = np.zeros_like(m)
+    person[30:100, 40:70] = True
+    assert np.array_equal(m, person)  # the person's pixels, not the wall inside its box; not the chair
+    cfg2 = ClassPriorConfig(classes=("chair",))
+    chair = np.zeros_like(m)
+    chair[40:90, 100:130] = True
+    assert np.array_equal(class_prior_mask(boxes, depth, cfg2), chair)
+    assert not class_prior_mask([_Box(30, 20, 50, 90, "person", score=0.1)], depth, cfg).any()
+    # kept between detections, grown, and dropped after hold_frames
+    keeper = ClassPriorMasker(cfg)
+    keeper.update_boxes(boxes, 10)
+    assert np.array_equal(keeper.mask(depth, 10), person)
+    assert keeper.mask(depth, 10 + cfg.hold_frames + 1) is None
+    assert ClassPriorMasker(ClassPriorConfig(enabled=False)).mask(depth, 0) is None
+
+
+def test_free_space_removal_deletes_the_stable_surfels_of_a_moved_object():
+    fusion, map_cfg = FusionConfig(), MapConfig()
+    K = INTR
+    builder = MeasurementBuilder(K, fusion)
+    m = SurfelMap(1024)
+    # a stable 0.4 m square at 1.5 m (an object) and a stable wall at 3 m, all seen by the camera
+    ys, xs = np.meshgrid(np.linspace(-0.2, 0.2, 20), np.linspace(-0.2, 0.2, 20), indexing="ij")
+    obj = np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, 1.5)], 1)
+    ys, xs = np.meshgrid(np.linspace(-1.5, 1.5, 40), np.linspace(-1.5, 1.5, 40), indexing="ij")
+    wall = np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, 3.0)], 1)
+    pts = torch.tensor(np.concatenate([obj, wall]), dtype=torch.float32)
+    n = len(pts)
+    normal = torch.tensor([[0.0, 0.0, -1.0]]).expand(n, 3)
+    m.append(pts, normal, torch.full((n, 3), 0.5), torch.full((n,), 0.02), torch.full((n,), 20.0), t0=0)
+    is_obj = torch.arange(n) < len(obj)
+    T = np.eye(4)
+    # the live depth: the object is gone, the wall is seen behind where it was
+    gone = np.full((K.height, K.width), 3.0, np.float32)
+    color = np.full((K.height, K.width, 3), 128, np.uint8)
+    meas = builder.build(gone, color)
+    index = render_index(m, T, K)
+    for frame in range(1, 5):
+        drop = stable_free_space_mask(m, index, meas, T, frame, fusion, map_cfg, frames=5)
+        assert not drop.any()  # not before 5 frames have seen through it
+    drop = stable_free_space_mask(m, index, meas, T, 5, fusion, map_cfg, frames=5)
+    hit_obj = drop[is_obj].float().mean()
+    assert hit_obj > 0.9 and not drop[~is_obj].any()
+    # an object that is still there is kept: the live depth shows it
+    still = np.full((K.height, K.width), 3.0, np.float32)
+    u = K.fx * obj[:, 0] / 1.5 + K.cx
+    v = K.fy * obj[:, 1] / 1.5 + K.cy
+    still[int(v.min()) - 1: int(v.max()) + 2, int(u.min()) - 1: int(u.max()) + 2] = 1.5
+    meas2 = builder.build(still, color)
+    m.field("free_space_violations").zero_()
+    for frame in range(6, 14):
+        assert not stable_free_space_mask(m, index, meas2, T, frame, fusion, map_cfg, frames=5).any()
