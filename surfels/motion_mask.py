@@ -101,12 +101,13 @@ class MotionEvidence:
     """One frame's evidence maps (HxW, fusion resolution), for inspection and tests.
 
     front: unexplained by the stable map. moving: disagrees with the previous frame.
-    segments: int32 segment labels (0 = a segment border or no depth). mask: the dynamic mask.
+    segments: int32 segment labels (0 = a segment border or no depth; None when nothing was
+    dynamic, so no segments were needed). mask: the dynamic mask.
     """
 
     front: np.ndarray
     moving: np.ndarray
-    segments: np.ndarray
+    segments: np.ndarray | None
     mask: np.ndarray
 
 
@@ -225,13 +226,15 @@ class MotionMasker:
         blob_px = cv2.morphologyEx(cv2.morphologyEx(front.view(np.uint8), cv2.MORPH_CLOSE, k3), cv2.MORPH_OPEN, k3)
         blob_px = blob_px.view(bool) & has
         nb, blobs = cv2.connectedComponents(blob_px.view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
-        fb = blobs.ravel()
+        # Per-region reductions over the region pixels only (few in a static scene).
+        inb = np.flatnonzero(blobs.ravel())
+        fb = blobs.ravel()[inb]
         b_area = np.bincount(fb, minlength=nb)
-        b_moving = np.bincount(fb, weights=moving.ravel(), minlength=nb)
+        b_moving = np.bincount(fb, weights=moving.ravel()[inb], minlength=nb)
         b_since = np.full(nb, _NEVER, np.float64)
-        np.minimum.at(b_since, fb, since_prev.ravel())
+        np.minimum.at(b_since, fb, since_prev.ravel()[inb])
         b_streak = np.zeros(nb, np.float64)
-        np.maximum.at(b_streak, fb, streak_prev.ravel())
+        np.maximum.at(b_streak, fb, streak_prev.ravel()[inb])
         big = b_area >= min_px
         moved_now = big & (b_moving >= np.maximum(cfg.moving_fraction * b_area, 1.0))
         b_since = np.where(moved_now, 0.0, np.minimum(b_since + 1.0, _NEVER))
@@ -239,13 +242,14 @@ class MotionMasker:
         candidate[0] = False  # label 0: not unexplained
         b_streak = np.where(candidate, b_streak + 1.0, 0.0)
         dynamic = candidate & (b_streak >= cfg.confirm_frames)
-        mask = dynamic[blobs]
+        mask = dynamic[blobs] if dynamic.any() else np.zeros((h, w), bool)
 
         # Growth: the smooth segments that a dynamic region mostly explains (where the map is
         # known there) join it, so the parts of a moving object that happen to lie close to the
         # surface behind them (or over holes of the map) are masked as well.
-        n, labels, area = self._segments(depth, normal, valid)
+        labels = None
         if mask.any():
+            n, labels, area = self._segments(depth, normal, valid)
             flat = labels.ravel()
             s_known = np.bincount(flat, weights=known.ravel(), minlength=n)
             s_front = np.bincount(flat, weights=front.ravel(), minlength=n)
@@ -257,11 +261,9 @@ class MotionMasker:
         if cfg.dilate_px > 0 and mask.any():
             mask = cv2.dilate(mask.view(np.uint8), np.ones((2 * cfg.dilate_px + 1,) * 2, np.uint8)).view(bool) & has
 
-        since = b_since[blobs].astype(np.float32)
-        since[blobs == 0] = _NEVER
-        self._since_motion = since
-        streak = b_streak[blobs].astype(np.float32)
-        self._streak = streak
+        b_since[0], b_streak[0] = _NEVER, 0.0
+        self._since_motion = b_since.astype(np.float32)[blobs]
+        self._streak = b_streak.astype(np.float32)[blobs]
         self._history.append((depth, np.asarray(T_wc, dtype=np.float64).copy()))
         self.mask = mask
         self.last = MotionEvidence(front=front, moving=moving, segments=labels, mask=mask)
