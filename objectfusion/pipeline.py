@@ -29,6 +29,7 @@ from surfels.slam import FrameResult, SurfelSLAM
 
 from objectfusion.config import RunConfig, slam_config
 from objectfusion.dynamic.class_prior import ClassPriorMasker
+from objectfusion.dynamic.paths import DynamicTracks
 from objectfusion.image_scale import scale_boxes, upsample_nearest
 from objectfusion.labelling.labeller import SemanticLabeller, map_target_geometries
 from objectfusion.labelling.map_channels import ensure_label_channels, label_state, surfel_positions
@@ -43,7 +44,8 @@ class ProcessedFrame:
 
     index/timestamp/source_index identify the frame the detector saw; raw: the detector's boxes
     (after the class filter); fused: the fused detections with target ids; masks: class masks
-    (HxW uint8, class id + 1) and instance masks (HxW int32 target id) per strategy.
+    (HxW uint8, class id + 1) and instance masks (HxW int32 target id) per strategy; dynamic: the
+    moving targets (people, pets, ...) with their box and world position.
     """
 
     index: int
@@ -53,6 +55,8 @@ class ProcessedFrame:
     fused: list[Box]
     class_masks: dict[str, np.ndarray] = field(default_factory=dict)
     instance_masks: dict[str, np.ndarray] = field(default_factory=dict)
+    # dynamic-class targets of this frame (objectfusion.dynamic.paths.DynamicTracks.update records)
+    dynamic: list[dict] = field(default_factory=list)
 
 
 @dataclass
@@ -97,6 +101,7 @@ class ObjectFusionPipeline:
         self.labeller = SemanticLabeller(config.labelling)
         # Pixels of detected people, pets, ... are left out of tracking and fusion (issue 12).
         self.class_prior = ClassPriorMasker(config.dynamic)
+        self.dynamic_tracks = DynamicTracks(config.dynamic)
         self.strategies = segmentation_strategies
         self.timings: dict[str, list[float]] = defaultdict(list)
         self.tracking_failures: list[tuple[int, str]] = []
@@ -152,6 +157,11 @@ class ObjectFusionPipeline:
         t0 = time.perf_counter()
         fused = self.targets.update(batch.detections, pending.depth, pending.pose, self.intrinsics, batch.frame_index)
         self.class_prior.update_boxes(fused, batch.frame_index)
+        dynamic = self.dynamic_tracks.update(fused, pending.depth, pending.pose, self.intrinsics, batch.frame_index,
+                                             pending.timestamp)
+        # Moving targets are not labelled into the static map (their pixels are not in it: a box
+        # of theirs would label the static surfels behind them).
+        static_boxes = [b for b in fused if not self.dynamic_tracks.is_dynamic(b)]
         t1 = time.perf_counter()
         self.timings["targets_ms"].append((t1 - t0) * 1e3)
         for b in fused:
@@ -164,7 +174,8 @@ class ObjectFusionPipeline:
         render = render_map(surfel_map, pending.pose, K_map, splat_max=self.slam.config.render.view_splat_max)
         state = label_state(surfel_map)
         positions = surfel_positions(surfel_map)
-        self.labeller.update(state, positions, render.index, render.vertex, scale_boxes(fused, K_map.width / self.intrinsics.width))
+        self.labeller.update(state, positions, render.index, render.vertex,
+                             scale_boxes(static_boxes, K_map.width / self.intrinsics.width))
         # Targets take their 3D extent from all their labelled surfels, not just this view's.
         alive = {t.id for t in self.targets.targets}
         for g in map_target_geometries(state, positions, self.config.segmentation.min_probability):
@@ -172,7 +183,8 @@ class ObjectFusionPipeline:
                 self.targets.set_geometry(g.target_id, g.center_w, g.extent, g.n_surfels)
         t2 = time.perf_counter()
         self.timings["labelling_ms"].append((t2 - t1) * 1e3)
-        out = ProcessedFrame(batch.frame_index, pending.timestamp, pending.source_index, list(batch.detections), fused)
+        out = ProcessedFrame(batch.frame_index, pending.timestamp, pending.source_index, list(batch.detections), fused,
+                             dynamic=dynamic)
         for strategy in self.strategies:
             if strategy == "global":
                 index = render.index
@@ -209,6 +221,10 @@ class ObjectFusionPipeline:
                         "rotation": np.asarray(g.obb_rotation).tolist()},
             })
         return out
+
+    def dynamic_objects(self) -> list[dict]:
+        """objects.json entries of the moving targets (``dynamic: true``, their ``path``)."""
+        return self.dynamic_tracks.records() if self.scheduler is not None else []
 
     def timing_summary(self) -> dict[str, float]:
         """Mean milliseconds per call of each stage."""

@@ -112,7 +112,8 @@ def run(dataset_spec: str, out_dir: str | Path, config: RunConfig,
         def emit(processed: list[ProcessedFrame]) -> None:
             for p in processed:
                 det_log.write({"frame": p.index, "source_index": p.source_index, "timestamp": p.timestamp,
-                               "raw": [d.to_dict() for d in p.raw], "fused": [b.to_dict() for b in p.fused]})
+                               "raw": [d.to_dict() for d in p.raw], "fused": [b.to_dict() for b in p.fused],
+                               "dynamic": p.dynamic})
                 seg.write(p, colors.pop(p.index, None))
 
         for frame in tqdm(dataset, total=len(dataset), disable=not config.output.progress, desc="objectfusion",
@@ -134,7 +135,7 @@ def run(dataset_spec: str, out_dir: str | Path, config: RunConfig,
             _store_semantic_channels(pipe)
         save_map(pipe.slam.map, out / MAP_FILE, metadata={"dataset": str(dataset_spec)})
     if detector is not None:
-        atomic_write_json(out / "objects.json", {"objects": pipe.objects()})
+        atomic_write_json(out / "objects.json", {"objects": pipe.objects() + pipe.dynamic_objects()})
     summary = {
         "dataset": str(dataset_spec),
         "layout": dataset.layout,

@@ -15,7 +15,7 @@ from surfels.free_space import stable_free_space_mask
 from surfels.map import SurfelMap
 from surfels.preprocess import MeasurementBuilder
 from surfels.render import render_index
-from objectfusion.dynamic import ClassPriorConfig, ClassPriorMasker, class_prior_mask
+from objectfusion.dynamic import ClassPriorConfig, ClassPriorMasker, DynamicTracks, class_prior_mask
 from tests.dynamic_scene import INTR, room_frames
 
 
@@ -132,3 +132,30 @@ def test_free_space_removal_deletes_the_stable_surfels_of_a_moved_object():
     m.field("free_space_violations").zero_()
     for frame in range(6, 14):
         assert not stable_free_space_mask(m, index, meas2, T, frame, fusion, map_cfg, frames=5).any()
+
+
+def test_dynamic_tracks_give_a_world_path_and_only_dynamic_classes():
+    from surfels.camera import Intrinsics
+
+    K = Intrinsics(160, 120, 100.0, 100.0, 79.5, 59.5)
+    depth = np.full((120, 160), 3.0, np.float32)
+    depth[30:100, 60:80] = 1.5
+    T = np.eye(4)
+    T[:3, 3] = (1.0, 2.0, 0.5)
+
+    @dataclass
+    class _Fused(_Box):
+        target_id: int = 7
+        class_id: int = 0
+        in_view: bool = True
+
+    tracks = DynamicTracks(ClassPriorConfig())
+    recs = tracks.update([_Fused(50, 20, 40, 90, "person"), _Fused(0, 0, 20, 20, "chair", target_id=3, class_id=56)],
+                         depth, T, K, frame=4, timestamp=0.2)
+    assert [r["target_id"] for r in recs] == [7]
+    # the person's pixels: columns 60..79, rows 30..99 at 1.5 m -> camera-frame median x, y
+    x = (69.5 - 79.5) / 100.0 * 1.5
+    y = (64.5 - 59.5) / 100.0 * 1.5
+    assert np.allclose(recs[0]["position_w"], [1.0 + x, 2.0 + y, 2.0], atol=0.02)
+    obj = tracks.records()
+    assert len(obj) == 1 and obj[0]["dynamic"] and obj[0]["path"][0][:2] == [0.2, 4]

@@ -6,5 +6,6 @@ through ``SurfelSLAM.step(frame, dynamic_mask=...)``.
 """
 
 from objectfusion.dynamic.class_prior import ClassPriorConfig, ClassPriorMasker, class_prior_mask
+from objectfusion.dynamic.paths import DynamicTracks, box_position
 
-__all__ = ["ClassPriorConfig", "ClassPriorMasker", "class_prior_mask"]
+__all__ = ["ClassPriorConfig", "ClassPriorMasker", "DynamicTracks", "box_position", "class_prior_mask"]
