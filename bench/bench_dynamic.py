@@ -3,8 +3,9 @@
 Per dataset, SurfelSLAM runs twice on the same frames: motion mask and stable free-space removal
 on (today's defaults) and off. Printed per run: ATE RMSE (rigid alignment, TUM definition),
 frames the tracker rejected, the mean cost of the motion mask per frame (``ms_dynamic_mask``), the
-mean cost of the re-solve (frames that needed it), frames re-tracked, the mean share of the frame
-that was masked, and the mean of tracking alone (``ms_track``) as the baseline of the same run.
+mean cost of the re-solve (frames that needed it), frames re-tracked, the mean and largest share
+of the frame that was masked and the frames with a non-empty mask, and the mean of tracking alone
+(``ms_track``) as the baseline of the same run.
 
 Synthetic datasets also report the map against the ground-truth geometry: ``ghost`` surfels (more
 than 5 cm from every static surface and from the moved chair at its final place: the person's
@@ -111,7 +112,8 @@ def run_once(name: str, n: int, seed: int, masked: bool) -> dict:
            "frames": len(ts), "mask_ms": float(np.mean(mask_ms)) if mask_ms else 0.0,
            "retrack_ms": float(np.mean(retrack_ms)) if retrack_ms else 0.0, "retracked": retracked,
            "track_ms": float(np.mean(track_ms)) if track_ms else 0.0,
-           "masked_share": float(np.mean(share)) if share else 0.0, "wall_s": wall}
+           "masked_share": float(np.mean(share)) if share else 0.0, "max_share": float(np.max(share)) if share else 0.0,
+           "mask_frames": int(np.count_nonzero(share)), "wall_s": wall}
     if seq is not None:
         res.update(map_vs_truth(slam, seq))
     return res
@@ -124,7 +126,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     print(f"# bench_dynamic on {platform.node()} ({platform.processor() or platform.machine()}), frames={args.frames} seed={args.seed}")
-    cols = ["data", "masked", "ate_mm", "fails", "mask_ms", "track_ms", "retrack_ms", "retracked", "masked_share", "ghost",
+    cols = ["data", "masked", "ate_mm", "fails", "mask_ms", "track_ms", "retrack_ms", "retracked", "masked_share", "max_share",
+            "mask_frames", "ghost",
             "old_chair", "surfels", "wall_s"]
     print(" ".join(f"{c:>12}" for c in cols), flush=True)
     for name in args.data.split(","):

@@ -254,6 +254,10 @@ slam:
     # Pixels carried between frames through a max/min filter of this half-size (the camera moves a
     # few pixels per frame at 320x240).
     carry_radius: 3
+    # Unexplained pixels are opened with a (2 open_px + 1)^2 square before they form regions:
+    # misregistration at silhouettes leaves slivers 1-2 pixels wide (more when the camera sweeps
+    # sideways past near objects); a person or a moved chair is much wider.
+    open_px: 2
     # The final mask is grown by this many pixels (mixed depth at its border).
     dilate_px: 2
     # The first tracking pass of a frame leaves out the previous frame's mask grown by this many

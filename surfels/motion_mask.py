@@ -88,6 +88,10 @@ class MotionMaskConfig:
     # Pixels carried between frames through a max/min filter of this half-size (the camera moves
     # a few pixels per frame at 320x240).
     carry_radius: int = 3
+    # Unexplained pixels are opened with a (2 open_px + 1)^2 square before they form regions:
+    # misregistration at silhouettes leaves slivers 1-2 pixels wide (more when the camera sweeps
+    # sideways past near objects); a person or a moved chair is much wider.
+    open_px: int = 2
     # The final mask is grown by this many pixels (mixed depth at its border).
     dilate_px: int = 2
     # The first tracking pass of a frame leaves out the previous frame's mask grown by this many
@@ -223,7 +227,8 @@ class MotionMasker:
 
         # Regions of unexplained pixels: the model render has holes (a point render at the map's
         # density), so the front map is closed first; an opening then drops border slivers.
-        blob_px = cv2.morphologyEx(cv2.morphologyEx(front.view(np.uint8), cv2.MORPH_CLOSE, k3), cv2.MORPH_OPEN, k3)
+        k_open = np.ones((2 * cfg.open_px + 1,) * 2, np.uint8)
+        blob_px = cv2.morphologyEx(cv2.morphologyEx(front.view(np.uint8), cv2.MORPH_CLOSE, k3), cv2.MORPH_OPEN, k_open)
         blob_px = blob_px.view(bool) & has
         nb, blobs = cv2.connectedComponents(blob_px.view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
         # Per-region reductions over the region pixels only (few in a static scene).
