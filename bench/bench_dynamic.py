@@ -14,7 +14,14 @@ the chair at its final place and from everything static).
 
     .venv/bin/python bench/bench_dynamic.py [--data walking,multi,tum] [--frames 300] [--seed 0]
 
-``multi`` with the same seed is the person-free run of ``walking``'s camera path. Timings are
+``multi`` with the same seed is the person-free run of ``walking``'s camera path.
+
+The segmentation figures come from the whole pipeline (``objectfusion run`` with the simulated
+detector, then ``objectfusion eval run``); ``--static-iou RUN GT`` adds the mean IoU of the static
+objects over the pixels the ground truth does not give to a person (the reprojected static map
+cannot show a person, so its pixels count against whatever stands behind it):
+
+    .venv/bin/python bench/bench_dynamic.py --static-iou RUN_DIR SYNTH_DIR Timings are
 wall-clock on whatever machine runs it (printed in the header); compare them only within a run.
 """
 
@@ -119,12 +126,44 @@ def run_once(name: str, n: int, seed: int, masked: bool) -> dict:
     return res
 
 
+def static_iou(run_dir: Path, gt_dir: Path, skip_first: int = 10) -> dict:
+    """Per-class IoU (global strategy) of a run folder's class masks against a synth folder's,
+    over the pixels whose ground truth is not a person (COCO class 0), first frames skipped."""
+    import json
+
+    import cv2
+
+    recs = sorted((json.loads(line) for line in (run_dir / "detections.jsonl").read_text().splitlines()),
+                  key=lambda r: r["frame"])[skip_first:]
+    inter: dict[int, int] = {}
+    union: dict[int, int] = {}
+    for r in recs:
+        pred = cv2.imread(str(run_dir / "segmentation" / "global" / f"{r['frame']:06d}.png"), cv2.IMREAD_UNCHANGED)
+        truth = cv2.imread(str(gt_dir / "labels" / "class" / f"{r['source_index']:06d}.png"), cv2.IMREAD_UNCHANGED)
+        if pred is None or truth is None:
+            raise FileNotFoundError(f"frame {r['frame']}: missing class mask in {run_dir} or {gt_dir}")
+        keep = truth != 1  # class id + 1: 1 is a person
+        for c in np.unique(truth[keep]):
+            if c <= 1:
+                continue
+            p, t = (pred == c) & keep, (truth == c) & keep
+            inter[int(c)] = inter.get(int(c), 0) + int((p & t).sum())
+            union[int(c)] = union.get(int(c), 0) + int((p | t).sum())
+    ious = {c: inter[c] / union[c] for c in inter if union[c]}
+    return {"mean_iou": float(np.mean(list(ious.values()))) if ious else float("nan"), "iou": ious}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--static-iou", nargs=2, metavar=("RUN", "GT"), help="static objects' mean IoU outside person pixels")
     ap.add_argument("--data", default="walking,multi,tum")
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
+    if args.static_iou:
+        r = static_iou(Path(args.static_iou[0]), Path(args.static_iou[1]))
+        print(f"static mean IoU outside person pixels: {r['mean_iou']:.3f}", {k: round(v, 3) for k, v in sorted(r["iou"].items())})
+        return
     print(f"# bench_dynamic on {platform.node()} ({platform.processor() or platform.machine()}), frames={args.frames} seed={args.seed}")
     cols = ["data", "masked", "ate_mm", "fails", "mask_ms", "track_ms", "retrack_ms", "retracked", "masked_share", "max_share",
             "mask_frames", "ghost",
