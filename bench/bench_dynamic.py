@@ -21,7 +21,8 @@ detector, then ``objectfusion eval run``); ``--static-iou RUN GT`` adds the mean
 objects over the pixels the ground truth does not give to a person (the reprojected static map
 cannot show a person, so its pixels count against whatever stands behind it):
 
-    .venv/bin/python bench/bench_dynamic.py --static-iou RUN_DIR SYNTH_DIR Timings are
+    .venv/bin/python bench/bench_dynamic.py --static-iou RUN_DIR SYNTH_DIR
+    .venv/bin/python bench/bench_dynamic.py --map-check RUN_DIR [--frames 300 --seed 0]   # ghost / old_chair of a walking run's map Timings are
 wall-clock on whatever machine runs it (printed in the header); compare them only within a run.
 """
 
@@ -156,10 +157,29 @@ def static_iou(run_dir: Path, gt_dir: Path, skip_first: int = 10) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--static-iou", nargs=2, metavar=("RUN", "GT"), help="static objects' mean IoU outside person pixels")
+    ap.add_argument("--map-check", metavar="RUN", help="ghost / old_chair surfels of a 'walking' run folder's map.surfels")
     ap.add_argument("--data", default="walking,multi,tum")
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
+    if args.map_check:
+        import torch
+
+        from objectfusion.synthetic import SyntheticSequence
+        from surfels.map_io import load_map
+        from surfels.trajectory import read_tum_trajectory
+
+        run = Path(args.map_check)
+        seq = SyntheticSequence("walking", frames=args.frames, seed=args.seed)
+        holder = type("MapHolder", (), {})()
+        holder.map = load_map(run / "map.surfels")
+        # the run starts at the identity: move its map into the generator's world frame
+        _, P = read_tum_trajectory(run / "trajectory.txt")
+        A = torch.tensor(seq.poses[0] @ np.linalg.inv(P[0]))
+        pos = holder.map.position
+        pos.copy_((pos.double() @ A[:3, :3].T + A[:3, 3]).float())
+        print(run, map_vs_truth(holder, seq))
+        return
     if args.static_iou:
         r = static_iou(Path(args.static_iou[0]), Path(args.static_iou[1]))
         print(f"static mean IoU outside person pixels: {r['mean_iou']:.3f}", {k: round(v, 3) for k, v in sorted(r["iou"].items())})
