@@ -17,6 +17,7 @@ from objectfusion.config import yaml_io
 from objectfusion.baselines.config import GrabCutConfig
 from objectfusion.batch.config import BatchConfig
 from objectfusion.datasets.base import DatasetConfig
+from objectfusion.dynamic.class_prior import ClassPriorConfig
 from objectfusion.labelling.config import LabellingConfig, SegmentationConfig
 from objectfusion.targets.config import TargetMapConfig
 
@@ -41,6 +42,8 @@ class RunConfig:
     targets: TargetMapConfig = field(default_factory=TargetMapConfig)
     labelling: LabellingConfig = field(default_factory=LabellingConfig)
     segmentation: SegmentationConfig = field(default_factory=SegmentationConfig)
+    # Class priors of the dynamic mask (objectfusion.dynamic); the motion evidence is slam.motion_mask.
+    dynamic: ClassPriorConfig = field(default_factory=ClassPriorConfig)
     grabcut: GrabCutConfig = field(default_factory=GrabCutConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     batch: BatchConfig = field(default_factory=BatchConfig)

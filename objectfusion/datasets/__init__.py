@@ -9,7 +9,7 @@ Layouts, detected from the folder (see the README for each):
   CameraInfo topics, ground truth from /tf or a pose topic; see :mod:`objectfusion.datasets.rosbag`);
 - ``realsense:[SERIAL|FILE]``: a RealSense camera live, or a recording played back, through
   pyrealsense2 (see :mod:`objectfusion.datasets.realsense_live`);
-- ``synthetic:NAME``: a generated scene (single, multi, occlusion, moving), rendered on the fly.
+- ``synthetic:NAME``: a generated scene (single, multi, occlusion, moving, walking), rendered on the fly.
 
 Intrinsics, first match wins: ``config.intrinsics`` (a JSON file) > ``camera.json`` or
 ``intrinsics.json`` in the folder (a bag's CameraInfo) > a preset from the layout or folder name
