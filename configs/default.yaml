@@ -281,7 +281,7 @@ detection:
     # random false-positive box side length range, as a fraction of the image's shorter side
     fp_max_size: 0.4
 
-# TargetMapConfig(iou_threshold: 'float' = 0.5, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 1, max_unconfirmed_frames: 'int' = 2, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8)
+# TargetMapConfig(iou_threshold: 'float' = 0.5, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 1, max_unconfirmed_frames: 'int' = 2, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8, association: "Literal['exact', 'confusion_sets', 'any']" = 'confusion_sets', confusion_sets: 'list[list[str]]' = <factory>, class_fusion: "Literal['histogram', 'bayes']" = 'histogram', confirmation: "Literal['score', 'visibility']" = 'visibility', seen_window: 'int' = 50, min_seen_rate: 'float' = 0.25, remove_seen_rate: 'float' = 0.1, min_views_to_remove: 'int' = 6, min_rendered_fraction: 'float' = 0.2, merge_min_overlap: 'float' = 0.5)
 targets:
   # IoU (eq. 7) a same-label pair must exceed to be rewarded in MIX. The paper gives none; chosen
   # by the sweep in bench/bench_targets.py on the four synthetic presets.
@@ -329,6 +329,48 @@ targets:
   # Running average of a target's world centre: the newest observation gets weight at least 1 /
   # (this + 1), so a target that moves is followed (observation count is capped here).
   center_max_weight: 8
+  # Which labels MIX may associate: "exact" (same label, the paper), "confusion_sets" (same label
+  # or both in one set of ``confusion_sets``: geometry first, a monitor called tv, then laptop,
+  # stays one target), "any" (class-agnostic, geometry only).
+  association: confusion_sets
+  # Groups of class names (COCO-80) the detector confuses for one object (association
+  # "confusion_sets"); a name in no group is compatible with itself only.
+  confusion_sets: [[tv, laptop], [cup, bowl, vase, wine glass], [chair, couch, bench], [book], [keyboard, remote, cell phone]]
+  # How a target's class distribution fuses the classes of the detections that confirm it:
+  # "histogram" (score-weighted counts, normalised) or "bayes" (SemanticFusion's recursive
+  # Bayesian update with likelihood = score for the detected class). The target's class is the
+  # mode. The histogram is the default: on real frames a wrong label at a high score should not
+  # outvote many right ones (a product of likelihoods lets few confident frames dominate).
+  class_fusion: histogram
+  # How targets are confirmed and removed: "score" (the paper: reported while the fused score is
+  # >= output_score_threshold, removed below removal_threshold) or "visibility" (reported once
+  # seen in at least ``min_seen_rate`` of the views in which it should be visible -- from the
+  # render of the map when the pipeline gives one -- and removed when that rate falls below
+  # ``remove_seen_rate``; the score no longer decides). "visibility" does not depend on the
+  # detector's score scale (NanoDet's scores on real frames are 0.35-0.6).
+  confirmation: visibility
+  # Views (processed frames in which the target should be visible, or was detected) over which the
+  # seen rate is averaged: a running mean over the first this-many views, then an exponential
+  # average with weight 1 / this (a target that moved away is removed in time). Long: NanoDet
+  # misses the TUM front monitor in 18 processed frames in a row while it is in plain view (a
+  # window of 12 removed it); a moved object is caught by free_space_margin_m.
+  seen_window: 50
+  # "visibility": a target is reported once its seen rate is >= this. Unitless, [0, 1].
+  min_seen_rate: 0.25
+  # "visibility": a target judged on at least ``min_views_to_remove`` views is removed when its
+  # seen rate falls below this. Unitless, [0, 1].
+  remove_seen_rate: 0.1
+  # "visibility": a target judged on at least ``min_views_to_remove`` views is removed when its
+  # seen rate falls below this. Unitless, [0, 1].
+  min_views_to_remove: 6
+  # "visibility": a target with surfels counts as visible in a view when at least this fraction of
+  # its labelled surfels appear in the render of the map at the view's pose (in the image and in
+  # front of everything else). Unitless, [0, 1].
+  min_rendered_fraction: 0.2
+  # Two targets are merged into one (the older id survives) when the intersection of their 3D
+  # boxes is at least this fraction of the smaller box's volume and their classes are compatible
+  # (``association``). Physically separate objects do not overlap. Unitless, (0, 1]; > 1 disables.
+  merge_min_overlap: 0.5
 
 # Per-surfel label fusion (eq. 16-18) and the per-box surfel selection (Algorithm 3).
 labelling:

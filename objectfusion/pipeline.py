@@ -31,6 +31,7 @@ from objectfusion.config import RunConfig, slam_config
 from objectfusion.image_scale import scale_boxes, upsample_nearest
 from objectfusion.labelling.labeller import SemanticLabeller, map_target_geometries
 from objectfusion.labelling.map_channels import ensure_label_channels, label_state, surfel_positions
+from objectfusion.labelling.visibility import relabel_instances, rendered_target_fractions
 from objectfusion.labelling.segmentation import segment_render
 from objectfusion.targets.boxes import Box
 from objectfusion.targets.target_map import GlobalTargetMap
@@ -140,19 +141,23 @@ class ObjectFusionPipeline:
     def _fuse(self, batch: DetectionBatch) -> ProcessedFrame:
         pending = self._pending.pop(batch.frame_index)
         self.timings["detector_ms"].append(batch.ms)
+        # A render of the whole map at the detection frame's pose, at the map's own resolution (the
+        # fusion resolution: one surfel per pixel there, so the render has no holes and costs 4x
+        # less than at 640x480 when fusion halves the frames): it tells the target map which
+        # targets should be visible, and the labeller which surfels each box sees (Algorithm 3).
         t0 = time.perf_counter()
-        fused = self.targets.update(batch.detections, pending.depth, pending.pose, self.intrinsics, batch.frame_index)
-        t1 = time.perf_counter()
-        self.timings["targets_ms"].append((t1 - t0) * 1e3)
-        for b in fused:
-            self._target_scores[b.target_id] = b.score
-        # Label through a render of the whole map at the detection frame's pose (Algorithm 3), at
-        # the map's own resolution (the fusion resolution: one surfel per pixel there, so the
-        # render has no holes and costs 4x less than at 640x480 when fusion halves the frames).
         surfel_map = self.slam.map
         K_map = self.slam.fuse_intrinsics
         render = render_map(surfel_map, pending.pose, K_map, splat_max=self.slam.config.render.view_splat_max)
         state = label_state(surfel_map)
+        t_render = time.perf_counter()
+        visible = rendered_target_fractions(state, render.index, self.config.segmentation.min_probability)
+        fused = self.targets.update(batch.detections, pending.depth, pending.pose, self.intrinsics, batch.frame_index,
+                                    rendered_fraction=visible)
+        t1 = time.perf_counter()
+        self.timings["targets_ms"].append((t1 - t_render) * 1e3)
+        for b in fused:
+            self._target_scores[b.target_id] = b.score
         positions = surfel_positions(surfel_map)
         self.labeller.update(state, positions, render.index, render.vertex, scale_boxes(fused, K_map.width / self.intrinsics.width))
         # Targets take their 3D extent from all their labelled surfels, not just this view's.
@@ -160,7 +165,13 @@ class ObjectFusionPipeline:
         for g in map_target_geometries(state, positions, self.config.segmentation.min_probability):
             if g.target_id in alive:
                 self.targets.set_geometry(g.target_id, g.center_w, g.extent, g.n_surfels)
+        # One object, one target: overlapping targets of compatible classes become one, and their
+        # surfels carry the surviving id.
+        merged = self.targets.merge_overlapping()
+        if merged:
+            relabel_instances(state, merged)
         t2 = time.perf_counter()
+        self.timings["render_ms"].append((t_render - t0) * 1e3)
         self.timings["labelling_ms"].append((t2 - t1) * 1e3)
         out = ProcessedFrame(batch.frame_index, pending.timestamp, pending.source_index, list(batch.detections), fused)
         for strategy in self.strategies:
@@ -178,19 +189,31 @@ class ObjectFusionPipeline:
     # ------------------------------------------------------------------------------------------
 
     def objects(self) -> list[dict]:
-        """Per labelled object: id, class, score, surfel count and 3D boxes, from the whole map."""
+        """Per labelled object that is still a target: id, class (the mode of the target's fused
+        class distribution), the distribution, score, seen rate, surfel count and 3D boxes (from
+        its surfels in the whole map). Surfels of removed targets are not objects."""
         if self.scheduler is None:
             return []
         surfel_map = self.slam.map
         geos = map_target_geometries(label_state(surfel_map), surfel_positions(surfel_map),
                                      self.config.segmentation.min_probability)
+        targets = {t.id: t for t in self.targets.targets}
         out = []
         for g in geos:
+            t = targets.get(int(g.target_id))
+            if t is None:
+                continue
+            cid = t.class_id if t.class_id >= 0 else g.class_id
             out.append({
                 "id": int(g.target_id),
-                "class_name": class_name(g.class_id) if g.class_id >= 0 else "unknown",
-                "class_id": int(g.class_id),
+                "class_name": class_name(cid) if cid >= 0 else "unknown",
+                "class_id": int(cid),
+                "class_distribution": t.class_distribution(),
+                "surfel_class": class_name(g.class_id) if g.class_id >= 0 else "unknown",
                 "score": float(self._target_scores.get(g.target_id, 0.0)),
+                "seen_rate": float(t.seen_rate),
+                "n_views": int(t.n_views),
+                "n_confirmations": int(t.n_confirmations),
                 "n_surfels": int(g.n_surfels),
                 "center": np.asarray(g.center_w).tolist(),
                 "aabb_min": np.asarray(g.aabb_min).tolist(),

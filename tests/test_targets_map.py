@@ -55,7 +55,8 @@ def test_single_frame_false_positive_decays_and_is_never_reported():
 
 
 def test_label_mismatch_makes_a_new_target():
-    m = GlobalTargetMap(TargetMapConfig(min_confirmations=0))
+    """The paper's association (exact labels): tv and laptop at one place are two targets."""
+    m = GlobalTargetMap(TargetMapConfig(min_confirmations=0, association="exact"))
     T = np.eye(4)
     depth = card_scene(INTR, T)
     box = card_box(INTR, T)
@@ -149,7 +150,8 @@ def test_bad_inputs_are_named():
 
 
 def test_unconfirmed_target_stops_being_reported_but_stays_in_the_map():
-    m = GlobalTargetMap(TargetMapConfig(max_unconfirmed_frames=2, min_confirmations=1, output_score_threshold=0.5))
+    m = GlobalTargetMap(TargetMapConfig(max_unconfirmed_frames=2, min_confirmations=1, output_score_threshold=0.5,
+                                        confirmation="score"))
     T = np.eye(4)
     depth = card_scene(INTR, T)
     box = card_box(INTR, T)

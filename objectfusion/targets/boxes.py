@@ -31,6 +31,8 @@ class Box:
     reported unless a reward with an in-view box makes it in view.
     observed: the box is, or has been rewarded with, a CNN box of the current frame (provenance
     that the target map uses to count confirmations and to refresh 3D centres).
+    obs_label / obs_class_id / obs_score: the class and score of that CNN box ("", -1, 0 when not
+    observed): the class evidence the target map adds to the target's class distribution.
     """
 
     x_left: float
@@ -43,6 +45,9 @@ class Box:
     target_id: int = -1
     in_view: bool = True
     observed: bool = False
+    obs_label: str = ""
+    obs_class_id: int = -1
+    obs_score: float = 0.0
 
     @property
     def x_right(self) -> float:
@@ -69,7 +74,7 @@ class Box:
     def with_(self, **changes) -> "Box":
         """A copy with some fields changed."""
         b = Box(self.x_left, self.y_top, self.width, self.height, self.score, self.label, self.class_id,
-                self.target_id, self.in_view, self.observed)
+                self.target_id, self.in_view, self.observed, self.obs_label, self.obs_class_id, self.obs_score)
         for name, value in changes.items():
             setattr(b, name, value)
         return b
@@ -77,7 +82,8 @@ class Box:
     @classmethod
     def from_detection(cls, det: Detection, target_id: int = -1) -> "Box":
         return cls(float(det.x_left), float(det.y_top), float(det.width), float(det.height),
-                   float(det.score), det.class_name, int(det.class_id), int(target_id), observed=True)
+                   float(det.score), det.class_name, int(det.class_id), int(target_id), observed=True,
+                   obs_label=det.class_name, obs_class_id=int(det.class_id), obs_score=float(det.score))
 
     def to_detection(self, frame_index: int = -1) -> Detection:
         """The box as a ``Detection``; the target id travels in ``extras['target_id']``."""

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -22,10 +22,13 @@ def reward(box_a: Box, box_b: Box, theta_conf: float) -> Box:
     Score: eq. 8 is garbled in the paper ("frac(score_A + score_B) theta_conf"); it is read here as
     ``min(1, theta_conf * (score_A + score_B) / 2)`` -- the mean score raised by theta_conf
     (1.06 in the paper) and capped at 1 as the text says ("the maximum for the score of a box is 1").
-    Label and class id are box A's (MIX only rewards same-label pairs); the target id is the older
+    Label and class id are box A's (the target map relabels its boxes with each target's fused
+    class afterwards); the CNN observation (obs_*) travels with the pair; the target id is the older
     (smaller) of the two existing ids, so a target keeps its identity when it is re-observed.
     """
     score = min(1.0, theta_conf * 0.5 * (box_a.score + box_b.score))
+    # the CNN observation the pair carries (the higher-scored one if both are observed)
+    obs = box_a if box_a.observed and (not box_b.observed or box_a.obs_score >= box_b.obs_score) else box_b
     return Box(
         x_left=0.5 * (box_a.x_left + box_b.x_left),
         y_top=0.5 * (box_a.y_top + box_b.y_top),
@@ -37,13 +40,16 @@ def reward(box_a: Box, box_b: Box, theta_conf: float) -> Box:
         target_id=_merged_id(box_a.target_id, box_b.target_id),
         in_view=box_a.in_view or box_b.in_view,
         observed=box_a.observed or box_b.observed,
+        obs_label=obs.obs_label,
+        obs_class_id=obs.obs_class_id,
+        obs_score=obs.obs_score,
     )
 
 
 def punish(box: Box, theta_pun: float) -> Box:
     """punish / decay, eq. 9: same geometry, score multiplied by theta_pun (0.94 in the paper)."""
     return Box(box.x_left, box.y_top, box.width, box.height, box.score * theta_pun, box.label, box.class_id,
-               box.target_id, box.in_view, box.observed)
+               box.target_id, box.in_view, box.observed, box.obs_label, box.obs_class_id, box.obs_score)
 
 
 def mix(
@@ -54,10 +60,12 @@ def mix(
     theta_pun_a: float,
     theta_pun_b: float,
     removal_threshold: float,
+    compatible: Callable[[Sequence[str], Sequence[str]], np.ndarray] = labels_equal,
 ) -> list[Box]:
     """Map_C = MIX(Map_A, Map_B), Algorithm 2.
 
-    Pairs (boxA, boxB) with the same label and IoU(boxA, boxB) > ``iou_threshold`` are rewarded
+    Pairs (boxA, boxB) with compatible labels (``compatible(labels_a, labels_b)`` -> (N, M) bool;
+    the paper's rule, the default, is the same label) and IoU(boxA, boxB) > ``iou_threshold`` are rewarded
     (eq. 8). Algorithm 2 does not say what happens when a box overlaps several others; here the
     matching is one-to-one, greedy by descending IoU (ties by index), so it is deterministic.
     Every unmatched box of A is punished with ``theta_pun_a`` and every unmatched box of B with
@@ -74,7 +82,7 @@ def mix(
     matched_b = np.zeros(len(b), dtype=bool)
     if a and b:
         iou = iou_matrix(xywh_to_xyxy(boxes_xywh(a)), xywh_to_xyxy(boxes_xywh(b)))
-        allowed = (iou > iou_threshold) & labels_equal([x.label for x in a], [x.label for x in b])
+        allowed = (iou > iou_threshold) & compatible([x.label for x in a], [x.label for x in b])
         for i, j in greedy_match(iou, allowed):
             partner[i] = j
             matched_b[j] = True

@@ -30,6 +30,21 @@ Reading of Algorithm 1 implemented here (the paper leaves these points open):
   alone; with theta_pun = 0.94 a stale target (a single false positive, or the old place of an
   object that moved) would then stay reported for ~8 processed frames. The last two rules are this
   project's; bench/bench_targets.py measures each.
+* Classes (this project's, ``classes.py``): MIX associates boxes whose labels are compatible
+  (``association``: same label, same confusion set, or any), and each target keeps a class
+  distribution fused from the detections that confirm it (``class_fusion``); its class (and
+  the label of its boxes) is the distribution's mode.
+* Confirmation (``confirmation``): "score" is the paper's rule above. "visibility" counts, per
+  target, the views in which it should be visible (its labelled surfels appear in the render of
+  the map at the view's pose -- passed in by the pipeline as ``rendered_fraction`` -- or,
+  without surfels, its projection is in view and not hidden by the measured depth) and the
+  views in which a CNN box confirmed it; a target is reported once that seen rate (a running /
+  exponential mean over ``seen_window`` views) reaches ``min_seen_rate`` and removed when it
+  falls below ``remove_seen_rate`` after ``min_views_to_remove`` views. The fused score is still
+  rewarded and punished, but removes only targets never confirmed (one-off false positives).
+* Merging (``merge_overlapping``, called after the labelling stage set 3D extents): two targets
+  whose 3D boxes overlap by at least ``merge_min_overlap`` of the smaller one and whose classes
+  are compatible become one (the older id); their class evidence and counts are added.
 * Ids: a rewarded pair keeps the older (smaller) id; the younger target of a merged pair is
   deleted. New targets get ids from the map's own counter. A target that never got a 3D anchor
   (no valid depth even in the widened patch, no stored centre) can be neither predicted nor
@@ -38,13 +53,21 @@ Reading of Algorithm 1 implemented here (the paper leaves these points open):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Sequence
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from detection.types import Detection
 from objectfusion.targets.boxes import Box, boxes_xywh
+from objectfusion.targets.classes import (
+    ClassGroups,
+    class_distribution,
+    class_mode,
+    merge_class_evidence,
+    new_class_evidence,
+    update_class_evidence,
+)
 from objectfusion.targets.config import TargetMapConfig
 from objectfusion.targets.mix import mix, punish
 from objectfusion.targets.prediction import (
@@ -75,6 +98,9 @@ class Target:
     n_center_obs: observations averaged into center_w. n_surfels: surfels of its instance (labelling).
     geometry_from_surfels: center_w / extent come from the labelling stage and are not overwritten
     by box back-projections.
+    class_evidence: (80,) fused class evidence (``classes.py``; class_name / class_id are its mode).
+    n_views: processed frames in which the target should have been visible or was detected;
+    seen_rate: running / exponential mean over those views of "a CNN box confirmed it" (0..1).
     """
 
     id: int
@@ -92,6 +118,20 @@ class Target:
     n_center_obs: int = 0
     n_surfels: int = 0
     geometry_from_surfels: bool = False
+    class_evidence: np.ndarray | None = None
+    n_views: int = 0
+    seen_rate: float = 0.0
+
+    def class_distribution(self) -> dict[str, float]:
+        """The fused class distribution as {class name: probability}, classes with evidence only
+        (histogram) or above 1e-3 (bayes), most probable first."""
+        from detection.vocabulary import class_name  # the COCO-80 names
+
+        if self.class_evidence is None:
+            return {self.class_name: 1.0}
+        p = class_distribution(self.class_evidence)
+        order = np.argsort(-p, kind="stable")
+        return {class_name(int(c)): float(p[c]) for c in order if p[c] > 1e-3 and self.class_evidence[c] > 0}
 
 
 @dataclass
@@ -117,6 +157,30 @@ class TargetMapStats:
     n_removed: int = 0
 
 
+@dataclass
+class TargetMapTotals:
+    """What each rule did over a whole run (counts of targets).
+
+    created: new targets; removed_score: removed because the fused score fell below
+    removal_threshold; removed_seen_rate: removed because their seen rate fell too low
+    ("visibility"); removed_unanchored: never anchored in 3D; merged: absorbed by an overlapping
+    target (``merge_overlapping``); confirmed_reports / score_reports: fused boxes reported.
+    """
+
+    created: int = 0
+    removed_score: int = 0
+    removed_seen_rate: int = 0
+    removed_unanchored: int = 0
+    merged: int = 0
+    reports: int = 0
+    # (frame index, target id, what): "created", "removed: score", "removed: seen rate",
+    # "removed: unanchored", "merged into N"
+    events: list = field(default_factory=list)
+
+    def log(self, frame: int, target_id: int, what: str) -> None:
+        self.events.append((int(frame), int(target_id), what))
+
+
 class GlobalTargetMap:
     """Map_global with Algorithm 1's update per processed frame. See the module docstring."""
 
@@ -127,7 +191,11 @@ class GlobalTargetMap:
         self._pending: _PendingPrediction | None = None
         self._initialised = False
         self._processed: list[int] = []  # indices of the latest processed frames (output rule)
+        self._expected: set[int] = set()  # targets projected in view and not hidden this frame
+        self._frame = -1  # index of the frame being processed (event log)
+        self.groups = ClassGroups(self.config.association, self.config.confusion_sets)
         self.stats = TargetMapStats()
+        self.totals = TargetMapTotals()
 
     # ------------------------------------------------------------------ public API
     @property
@@ -167,11 +235,14 @@ class GlobalTargetMap:
         T_wc: np.ndarray,
         intrinsics: Intrinsics,
         frame_index: int,
+        rendered_fraction: Mapping[int, float] | None = None,
     ) -> list[Box]:
         """Algorithm 1 for one processed frame.
 
         detections: the CNN boxes of this frame (pixels). depth: HxW float metres (0 = none) of the
-        same frame. T_wc: its 4x4 camera-to-world pose. Returns the fused detections of this frame:
+        same frame. T_wc: its 4x4 camera-to-world pose. rendered_fraction: optional {target id:
+        fraction of its labelled surfels that the render of the map at T_wc shows}: the rendered
+        visibility that "visibility" confirmation uses for targets with surfels. Returns the fused detections of this frame:
         in-view global targets (boxes clipped to the image, with ``target_id``) that pass the output
         rule (see module docstring), ordered by target id.
         """
@@ -179,6 +250,9 @@ class GlobalTargetMap:
         cfg = self.config
         boxes = [Box.from_detection(d) for d in detections if d.score >= cfg.removal_threshold]
         n_before = len(self._targets)
+        self._expected = set()
+        self._frame = frame_index
+        compat = self.groups.matrix
         if not self._initialised:
             # Map_slam^0 = Map_global = boxes
             self._initialised = True
@@ -189,15 +263,18 @@ class GlobalTargetMap:
             covered = {b.target_id for b in slam}
             local, tmp = self._project_global(covered, depth, T_wc, intrinsics)  # (1)
             n_local, n_tmp, n_slam = len(local), len(tmp), len(slam)
-            th, conf, pun, rm = cfg.iou_threshold, cfg.theta_conf, cfg.theta_pun, cfg.removal_threshold
-            local = mix(boxes, local, th, conf, 1.0, pun, rm)  # (2) CNN boxes judged after (4)
-            glob = mix(tmp, local, th, conf, 1.0, 1.0, rm)  # (3) theta = 1: keep targets out of view
-            glob = mix(slam, glob, th, conf, pun, 1.0, rm)  # (4)
+            th, conf, pun = cfg.iou_threshold, cfg.theta_conf, cfg.theta_pun
+            # "visibility": the score removes only never-confirmed targets (in _commit_ids)
+            rm = cfg.removal_threshold if cfg.confirmation == "score" else 0.0
+            local = mix(boxes, local, th, conf, 1.0, pun, rm, compat)  # (2) CNN boxes judged after (4)
+            glob = mix(tmp, local, th, conf, 1.0, 1.0, rm, compat)  # (3) theta = 1: keep targets out of view
+            glob = mix(slam, glob, th, conf, pun, 1.0, rm, compat)  # (4)
             # deferred punishment of CNN boxes that found no target in (2) or (4): new targets
             glob = [punish(b, pun) if b.target_id < 0 else b for b in glob]
             glob = [b for b in glob if b.score >= rm]
         n_new = sum(1 for b in glob if b.target_id < 0)
         glob = self._commit_ids(glob, frame_index)
+        glob = self._judge_visibility(glob, rendered_fraction)
         in_view = [b for b in glob if b.in_view]
         targets = [self._targets[b.target_id] for b in in_view]
         anchors = anchor_boxes(boxes_xywh(in_view), depth, T_wc, intrinsics, cfg.depth_patch_radius_px,
@@ -209,6 +286,7 @@ class GlobalTargetMap:
         del self._processed[: -(cfg.max_unconfirmed_frames + 1 if cfg.max_unconfirmed_frames >= 0 else 1)]
         out = [b for b in glob if b.in_view and self._reportable(self._targets[b.target_id], b)]
         out.sort(key=lambda b: b.target_id)
+        self.totals.reports += len(out)
         self.stats = TargetMapStats(
             n_detections=len(boxes), n_local=n_local, n_tmp=n_tmp, n_slam=n_slam,
             n_targets=len(self._targets), n_output=len(out), n_new=n_new,
@@ -220,6 +298,8 @@ class GlobalTargetMap:
         """The output rule: score, confirmations, and a CNN confirmation within the latest
         ``max_unconfirmed_frames`` + 1 processed frames (this one included)."""
         cfg = self.config
+        if cfg.confirmation == "visibility":
+            return t.n_confirmations >= cfg.min_confirmations and t.seen_rate >= cfg.min_seen_rate
         if b.score < cfg.output_score_threshold or t.n_confirmations < cfg.min_confirmations:
             return False
         return cfg.max_unconfirmed_frames < 0 or t.last_confirmed >= self._processed[0]
@@ -244,6 +324,7 @@ class GlobalTargetMap:
             if t is None:  # merged away or removed since
                 continue
             x, y, w, h = clipped[i]
+            self._expected.add(t.id)
             # an absent target (seen through) takes part in MIX but is reported only if a CNN box confirms it
             out.append(Box(x, y, w, h, t.score, t.class_name, t.class_id, t.id, in_view=not absent[i]))
         return out
@@ -266,12 +347,15 @@ class GlobalTargetMap:
         for i, t in enumerate(targets):
             if in_view[i]:
                 x, y, w, h = clipped[i]
+                self._expected.add(t.id)
                 # an absent target (seen through) takes part in MIX but is reported only if confirmed
                 local.append(Box(x, y, w, h, t.score, t.class_name, t.class_id, t.id, in_view=not absent[i]))
             elif t.center_w is None:
                 # never anchored in 3D (no valid depth) and no longer carried by Map_slam: it cannot
                 # be projected, so it is dropped (a new detection starts a new target)
                 del self._targets[t.id]
+                self.totals.removed_unanchored += 1
+                self.totals.log(self._frame, t.id, "removed: unanchored")
             elif ok[i] and not hidden[i]:
                 # out of the image: its unclipped projection can only overlap boxes at the border
                 x, y, w, h = xywh[i]
@@ -311,6 +395,7 @@ class GlobalTargetMap:
     def _commit_ids(self, glob: list[Box], frame_index: int) -> list[Box]:
         """New targets for unassigned boxes (fresh ids), confirmation counts, scores, and deletion
         of targets that were removed (score) or merged into an older one."""
+        cfg = self.config
         out: list[Box] = []
         for b in glob:
             if b.target_id < 0:
@@ -318,17 +403,124 @@ class GlobalTargetMap:
                 self._next_id += 1
                 b = b.with_(target_id=tid)
                 self._targets[tid] = Target(tid, b.label, b.class_id, b.score, None, None, frame_index, b,
-                                            first_seen=frame_index)
+                                            first_seen=frame_index, class_evidence=new_class_evidence(cfg.class_fusion))
+                self.totals.created += 1
+                self.totals.log(frame_index, tid, "created")
             elif b.observed:
                 self._targets[b.target_id].n_confirmations += 1
+            t = self._targets[b.target_id]
             if b.observed:
-                self._targets[b.target_id].last_confirmed = frame_index
-            self._targets[b.target_id].score = b.score
+                t.last_confirmed = frame_index
+                self._add_class_evidence(t, b.obs_class_id, b.obs_score)
+            t.score = b.score
+            if b.label != t.class_name:  # boxes carry their target's fused class
+                b = b.with_(label=t.class_name, class_id=t.class_id)
             out.append(b)
         alive = {b.target_id for b in out}
         for tid in [i for i in self._targets if i not in alive]:
             del self._targets[tid]
+            self.totals.removed_score += 1
+            self.totals.log(frame_index, tid, "removed: score")
         return out
+
+    def _add_class_evidence(self, t: Target, class_id: int, score: float) -> None:
+        """Fuse one detection's class into the target's distribution; its class becomes the mode."""
+        from detection.vocabulary import class_name  # the COCO-80 names
+
+        if t.class_evidence is None:
+            t.class_evidence = new_class_evidence(self.config.class_fusion)
+        t.class_evidence = update_class_evidence(t.class_evidence, class_id, score, self.config.class_fusion)
+        mode = class_mode(t.class_evidence, t.class_id)
+        if mode != t.class_id and mode >= 0:
+            t.class_id, t.class_name = mode, class_name(mode)
+
+    def _judge_visibility(self, glob: list[Box], rendered_fraction: Mapping[int, float] | None) -> list[Box]:
+        """Seen-rate bookkeeping of every target, and ("visibility") the removal of never-confirmed
+        targets whose score fell below removal_threshold and of targets seen too rarely.
+
+        A target should be visible when its labelled surfels appear in the render (fraction >=
+        min_rendered_fraction, when ``rendered_fraction`` is given and the target has surfels),
+        otherwise when its projection was in view and not hidden this frame. A detected target
+        counts as visible whatever the projection says."""
+        cfg = self.config
+        seen = {b.target_id for b in glob if b.observed}
+        drop: set[int] = set()
+        for t in self._targets.values():
+            if rendered_fraction is not None and t.geometry_from_surfels:
+                expected = rendered_fraction.get(t.id, 0.0) >= cfg.min_rendered_fraction
+            else:
+                expected = t.id in self._expected
+            if t.id in seen or expected:
+                t.n_views += 1
+                w = 1.0 / min(t.n_views, max(1, cfg.seen_window))
+                t.seen_rate += w * ((1.0 if t.id in seen else 0.0) - t.seen_rate)
+            if cfg.confirmation != "visibility":
+                continue
+            if t.n_confirmations == 0 and t.score < cfg.removal_threshold:
+                drop.add(t.id)
+                self.totals.removed_score += 1
+                self.totals.log(self._frame, t.id, "removed: score")
+            elif t.n_views >= cfg.min_views_to_remove and t.seen_rate < cfg.remove_seen_rate:
+                drop.add(t.id)
+                self.totals.removed_seen_rate += 1
+                self.totals.log(self._frame, t.id, "removed: seen rate")
+        for tid in drop:
+            del self._targets[tid]
+        return [b for b in glob if b.target_id not in drop]
+
+    def merge_overlapping(self) -> dict[int, int]:
+        """Merge targets whose 3D boxes (extents from the labelling stage) overlap by at least
+        ``merge_min_overlap`` of the smaller box's volume and whose classes are compatible
+        (``association``). The older (smaller) id survives and takes the other's class evidence,
+        confirmations and views. Returns {removed id: surviving id} (the caller relabels the
+        surfels of removed ids). Pairs are taken by decreasing overlap, so chains resolve."""
+        cfg = self.config
+        if cfg.merge_min_overlap > 1:
+            return {}
+        ts = [t for t in self.targets if t.extent is not None and t.center_w is not None]
+        if len(ts) < 2:
+            return {}
+        c = np.array([t.center_w for t in ts])
+        # 5 mm of padding: a flat object (a book) has a 3D box of (almost) zero volume
+        e = np.maximum(np.array([t.extent for t in ts]), 0.01)
+        lo, hi = c - e / 2, c + e / 2
+        inter = np.clip(np.minimum(hi[:, None], hi[None]) - np.maximum(lo[:, None], lo[None]), 0, None).prod(axis=2)
+        vol = e.prod(axis=1)
+        overlap = inter / np.minimum(vol[:, None], vol[None])
+        ok = (overlap >= cfg.merge_min_overlap) & self.groups.matrix([t.class_name for t in ts], [t.class_name for t in ts])
+        ok &= np.triu(np.ones_like(ok), 1).astype(bool)
+        merged: dict[int, int] = {}
+        for i, j in zip(*np.nonzero(ok)):
+            ta, tb = ts[i], ts[j]
+            if ta.id in merged or tb.id in merged:
+                continue
+            keep, gone = (ta, tb) if ta.id < tb.id else (tb, ta)
+            self._absorb(keep, gone)
+            merged[gone.id] = keep.id
+            del self._targets[gone.id]
+            self.totals.merged += 1
+            self.totals.log(self._frame, gone.id, f"merged into {keep.id}")
+        return merged
+
+    def _absorb(self, keep: Target, gone: Target) -> None:
+        """``keep`` takes ``gone``'s evidence and counts (one object seen as two targets)."""
+        from detection.vocabulary import class_name
+
+        rule = self.config.class_fusion
+        a = keep.class_evidence if keep.class_evidence is not None else new_class_evidence(rule)
+        b = gone.class_evidence if gone.class_evidence is not None else new_class_evidence(rule)
+        keep.class_evidence = merge_class_evidence(a, b, rule)
+        mode = class_mode(keep.class_evidence, keep.class_id)
+        if mode >= 0:
+            keep.class_id, keep.class_name = mode, class_name(mode)
+        n = keep.n_views + gone.n_views
+        if n > 0:
+            keep.seen_rate = (keep.seen_rate * keep.n_views + gone.seen_rate * gone.n_views) / n
+        keep.n_views = n
+        keep.n_confirmations += gone.n_confirmations + 1  # gone's creating detection confirms keep
+        keep.last_confirmed = max(keep.last_confirmed, gone.last_confirmed)
+        keep.score = max(keep.score, gone.score)
+        keep.first_seen = min(keep.first_seen, gone.first_seen)
 
     def _commit_geometry(self, boxes: list[Box], targets: list[Target], anchors: BoxAnchors, cut: np.ndarray,
                          T_wc: np.ndarray, frame_index: int) -> None:

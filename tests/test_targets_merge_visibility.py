@@ -1,0 +1,129 @@
+"""One object, one target (merging by 3D overlap of compatible classes) and confirmation from
+rendered visibility, on analytic cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from objectfusion.labelling.label_fusion import LabelState
+from objectfusion.labelling.visibility import relabel_instances, rendered_target_fractions
+from objectfusion.targets import GlobalTargetMap, TargetMapConfig
+from test_targets_map import det
+from test_targets_prediction import INTR, card_scene
+
+T = np.eye(4)
+
+
+def two_targets(cls_a, cid_a, cls_b, cid_b, **cfg) -> GlobalTargetMap:
+    """Two targets created from boxes far apart in the image (so MIX keeps them apart)."""
+    m = GlobalTargetMap(TargetMapConfig(min_confirmations=0, **cfg))
+    depth = card_scene(INTR, T)
+    m.update([det((100, 100, 60, 60), 0.6, cls_a, cid_a), det((400, 300, 60, 60), 0.5, cls_b, cid_b)], depth, T, INTR, 0)
+    assert len(m) == 2
+    return m
+
+
+def test_confusable_targets_at_the_same_place_merge():
+    """tv and laptop targets whose surfel boxes (0.5 x 0.4 x 0.1 m at the same place, one shifted
+    by 5 cm) overlap by 90 %: one target, the older id, both class votes."""
+    m = two_targets("tv", 62, "laptop", 63)
+    m.set_geometry(1, [0.0, 0.0, 1.5], [0.5, 0.4, 0.1], 500)
+    m.set_geometry(2, [0.05, 0.0, 1.5], [0.5, 0.4, 0.1], 400)
+    assert m.merge_overlapping() == {2: 1}
+    assert [t.id for t in m.targets] == [1]
+    t = m.target(1)
+    dist = t.class_distribution()
+    assert dist["tv"] == pytest.approx(0.6 / 1.1) and dist["laptop"] == pytest.approx(0.5 / 1.1)
+    assert t.class_name == "tv" and t.n_confirmations == 1
+    assert m.totals.merged == 1 and m.totals.events[-1][1:] == (2, "merged into 1")
+
+
+def test_physically_separate_targets_do_not_merge():
+    """Two monitors side by side (touching boxes, 1 cm gap) and a cup on a table: no merge."""
+    m = two_targets("tv", 62, "tv", 62)
+    m.set_geometry(1, [0.0, 0.0, 1.5], [0.5, 0.4, 0.1], 500)
+    m.set_geometry(2, [0.51, 0.0, 1.5], [0.5, 0.4, 0.1], 500)
+    assert m.merge_overlapping() == {} and len(m) == 2
+    # a person sitting on a chair: boxes overlap, classes are not compatible
+    m = two_targets("person", 0, "chair", 56)
+    m.set_geometry(1, [0.0, 0.0, 2.0], [0.6, 1.5, 0.6], 900)
+    m.set_geometry(2, [0.0, 0.3, 2.0], [0.6, 1.0, 0.6], 700)
+    assert m.merge_overlapping() == {} and len(m) == 2
+    # two cups 3 cm apart (each 8 cm wide): boxes overlap by 5/8 of a side but not in depth
+    m = two_targets("cup", 41, "cup", 41)
+    m.set_geometry(1, [0.0, 0.0, 1.0], [0.08, 0.1, 0.08], 80)
+    m.set_geometry(2, [0.03, 0.0, 1.2], [0.08, 0.1, 0.08], 80)
+    assert m.merge_overlapping() == {} and len(m) == 2
+
+
+def test_relabel_instances_follows_merges():
+    s = LabelState.empty(6)
+    s.instance[:, 0] = torch.tensor([0, 1, 2, 3, 2, 5], dtype=torch.int32)
+    relabel_instances(s, {2: 1, 3: 2})
+    assert s.instance[:, 0].tolist() == [0, 1, 1, 1, 1, 5]
+
+
+def labelled_state(instances) -> LabelState:
+    s = LabelState.empty(len(instances))
+    s.instance[:, 0] = torch.tensor(instances, dtype=torch.int32)
+    lab = torch.tensor(instances) > 0
+    s.top[lab, 0] = 62
+    s.top_p[lab, 0] = 0.9
+    return s
+
+
+def test_rendered_fraction_counts_front_surfels():
+    """Target 1 has 4 labelled surfels, 3 of them front-most in the render; target 2 has 2, none."""
+    s = labelled_state([1, 1, 1, 1, 2, 2, 0])
+    index = np.array([[0, 1, -1], [2, 6, 6]])
+    assert rendered_target_fractions(s, index) == {1: 0.75, 2: 0.0}
+
+
+def test_confirmation_from_rendered_visibility():
+    """A target with surfels, detected in 2 of the first 3 views. Then:
+    * 4 views where the render shows it (fraction 0.8) and no box confirms it: each is a miss and
+      its seen rate falls 2/3 -> 2/7 (running mean); it is still reported (2/7 >= 0.25);
+    * views where it is hidden (fraction 0.05, below min_rendered_fraction) do not count;
+    * with 0.3 / 6 removal and misses, it is removed once the running rate < 0.3."""
+    cfg = TargetMapConfig(min_confirmations=1, min_seen_rate=0.25, remove_seen_rate=0.2, min_views_to_remove=6)
+    m = GlobalTargetMap(cfg)
+    depth = card_scene(INTR, T)
+    box = (240, 180, 160, 120)
+    m.update([det(box, 0.4)], depth, T, INTR, 0)
+    m.set_geometry(1, [0.0, 0.0, 1.5], [0.4, 0.3, 0.02], 300)
+    seen = {1: 0.8}
+    m.update([det(box, 0.4)], depth, T, INTR, 1, rendered_fraction=seen)
+    out = m.update([], depth, T, INTR, 2, rendered_fraction=seen)
+    t = m.target(1)
+    assert t.n_views == 3 and t.seen_rate == pytest.approx(2 / 3)
+    assert [b.target_id for b in out] == [1]  # reported without a box: confirmed, in view
+    for k in range(3, 7):
+        out = m.update([], depth, T, INTR, k, rendered_fraction=seen)
+    assert t.n_views == 7 and t.seen_rate == pytest.approx(2 / 7) and [b.target_id for b in out] == [1]
+    hidden = {1: 0.05}
+    for k in range(7, 12):
+        m.update([], depth, T, INTR, k, rendered_fraction=hidden)
+    assert t.n_views == 7 and t.seen_rate == pytest.approx(2 / 7)  # hidden views: not judged
+    # the score alone would have removed it long ago: 0.4 * 1.06 * 0.94^10 < 0.3
+    assert t.score < cfg.removal_threshold and len(m) == 1
+    m.update([], depth, T, INTR, 12, rendered_fraction=seen)  # 2/8 = 0.25: kept, still reported
+    assert len(m) == 1
+    m.update([], depth, T, INTR, 13, rendered_fraction=seen)  # 2/9 = 0.22: kept (>= 0.2)
+    m.update([], depth, T, INTR, 14, rendered_fraction=seen)  # 2/10 = 0.2: kept
+    assert len(m) == 1
+    m.update([], depth, T, INTR, 15, rendered_fraction=seen)  # 2/11 < 0.2: removed
+    assert len(m) == 0 and m.totals.removed_seen_rate == 1
+
+
+def test_score_rule_removes_what_visibility_keeps():
+    """The paper's score rule on the same sequence: the target is gone after the misses."""
+    m = GlobalTargetMap(TargetMapConfig(min_confirmations=1, confirmation="score"))
+    depth = card_scene(INTR, T)
+    box = (240, 180, 160, 120)
+    m.update([det(box, 0.4)], depth, T, INTR, 0)
+    m.update([det(box, 0.4)], depth, T, INTR, 1)
+    for k in range(2, 12):
+        m.update([], depth, T, INTR, k)
+    assert len(m) == 0 and m.totals.removed_score == 1
