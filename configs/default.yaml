@@ -239,6 +239,19 @@ detection:
   model_path: null
   # onnxruntime execution device: auto (CUDA when available, else CPU) | cpu | cuda
   device: auto
+  # test-time tiling (bundled ONNX detectors): also run on a tiles_cols x tiles_rows grid of
+  # overlapping crops and merge by NMS (small objects appear larger in a crop); 1 x 1 = off. Costs
+  # 1 + cols x rows detector calls per frame. See bench/bench_detectors.py.
+  tiles_cols: 1
+  # test-time tiling (bundled ONNX detectors): also run on a tiles_cols x tiles_rows grid of
+  # overlapping crops and merge by NMS (small objects appear larger in a crop); 1 x 1 = off. Costs
+  # 1 + cols x rows detector calls per frame. See bench/bench_detectors.py.
+  tiles_rows: 1
+  # overlap of neighbouring tiles, fraction of a tile's size
+  tiles_overlap: 0.25
+  # class-specific score thresholds, entries "class=score" (COCO-80 names), e.g. ["keyboard=0.3"];
+  # classes not listed keep score_threshold (or the detector's default)
+  class_score_thresholds: []
   # seed of the simulated detector's noise
   seed: 0
 
@@ -281,11 +294,16 @@ detection:
     # random false-positive box side length range, as a fraction of the image's shorter side
     fp_max_size: 0.4
 
-# TargetMapConfig(iou_threshold: 'float' = 0.5, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 1, max_unconfirmed_frames: 'int' = 2, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8, association: "Literal['exact', 'confusion_sets', 'any']" = 'confusion_sets', confusion_sets: 'list[list[str]]' = <factory>, class_fusion: "Literal['histogram', 'bayes']" = 'histogram', confirmation: "Literal['score', 'visibility']" = 'visibility', seen_window: 'int' = 50, min_seen_rate: 'float' = 0.25, remove_seen_rate: 'float' = 0.1, min_views_to_remove: 'int' = 6, min_rendered_fraction: 'float' = 0.2, merge_min_overlap: 'float' = 0.5)
+# TargetMapConfig(iou_threshold: 'float' = 0.5, centre_match_min_iou: 'float' = 0.2, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 1, max_unconfirmed_frames: 'int' = 2, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8, association: "Literal['exact', 'confusion_sets', 'any']" = 'confusion_sets', confusion_sets: 'list[list[str]]' = <factory>, class_fusion: "Literal['histogram', 'bayes']" = 'histogram', confirmation: "Literal['score', 'visibility']" = 'visibility', seen_window: 'int' = 50, min_seen_rate: 'float' = 0.25, remove_seen_rate: 'float' = 0.1, min_views_to_remove: 'int' = 6, min_rendered_fraction: 'float' = 0.2, merge_min_overlap: 'float' = 0.5)
 targets:
   # IoU (eq. 7) a same-label pair must exceed to be rewarded in MIX. The paper gives none; chosen
   # by the sweep in bench/bench_targets.py on the four synthetic presets.
   iou_threshold: 0.5
+  # A pair with IoU <= iou_threshold is still associated when each box's centre lies inside the
+  # other and their IoU exceeds this: the box of a small object (a mouse, ~30 px) loses half its
+  # IoU to a few pixels of prediction error, and a missed association makes a duplicate target. >=
+  # iou_threshold disables (the paper's rule).
+  centre_match_min_iou: 0.2
   # theta_conf of eq. 8: factor raising the mean score of a rewarded pair (capped at 1). Paper:
   # 1.06.
   theta_conf: 1.06

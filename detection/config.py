@@ -71,6 +71,16 @@ class DetectionConfig:
     model_path: Optional[str] = None
     # onnxruntime execution device: auto (CUDA when available, else CPU) | cpu | cuda
     device: str = "auto"
+    # test-time tiling (bundled ONNX detectors): also run on a tiles_cols x tiles_rows grid of
+    # overlapping crops and merge by NMS (small objects appear larger in a crop); 1 x 1 = off.
+    # Costs 1 + cols x rows detector calls per frame. See bench/bench_detectors.py.
+    tiles_cols: int = 1
+    tiles_rows: int = 1
+    # overlap of neighbouring tiles, fraction of a tile's size
+    tiles_overlap: float = 0.25
+    # class-specific score thresholds, entries "class=score" (COCO-80 names), e.g. ["keyboard=0.3"];
+    # classes not listed keep score_threshold (or the detector's default)
+    class_score_thresholds: list[str] = field(default_factory=list)
     # seed of the simulated detector's noise
     seed: int = 0
     # noise model of the simulated detector

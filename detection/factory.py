@@ -76,7 +76,27 @@ def create_from_config(cfg: DetectionConfig, sequence_dir: Optional[str] = None)
         options.update(seed=cfg.seed, noise=cfg.simulated)
         if cfg.score_threshold is not None:
             options["score_threshold"] = cfg.score_threshold
-    return create(cfg.detector, **options)
+    thresholds = {}
+    if base in ("nanodet", "ssd", "torchvision") and cfg.class_score_thresholds:
+        from detection.class_thresholds import parse_class_thresholds
+
+        thresholds = parse_class_thresholds(cfg.class_score_thresholds)
+        default = cfg.score_threshold if cfg.score_threshold is not None else _DEFAULT_SCORE[base]
+        options["score_threshold"] = min(default, *thresholds.values())
+    det = create(cfg.detector, **options)
+    if cfg.tiles_cols * cfg.tiles_rows > 1 and base in ("nanodet", "ssd", "torchvision"):
+        from detection.tiling import TiledDetector
+
+        det = TiledDetector(det, cfg.tiles_cols, cfg.tiles_rows, cfg.tiles_overlap)
+    if thresholds:
+        from detection.class_thresholds import ClassThresholdDetector
+
+        det = ClassThresholdDetector(det, thresholds, default)
+    return det
+
+
+# the bundled detectors' own default score thresholds (their constructors' defaults)
+_DEFAULT_SCORE = {"nanodet": 0.35, "ssd": 0.5, "torchvision": 0.5}
 
 
 def create_scheduler(cfg: DetectionConfig, detector: Optional[Detector] = None,

@@ -84,7 +84,8 @@ def test_rendered_fraction_counts_front_surfels():
 def test_confirmation_from_rendered_visibility():
     """A target with surfels, detected in 2 of the first 3 views. Then:
     * 4 views where the render shows it (fraction 0.8) and no box confirms it: each is a miss and
-      its seen rate falls 2/3 -> 2/7 (running mean); it is still reported (2/7 >= 0.25);
+      its seen rate falls 2/3 -> 2/7 (running mean); it stays in the map (2/7 >= 0.2) but, with
+      no CNN box for 4 frames, is not reported;
     * views where it is hidden (fraction 0.05, below min_rendered_fraction) do not count;
     * with 0.3 / 6 removal and misses, it is removed once the running rate < 0.3."""
     cfg = TargetMapConfig(min_confirmations=1, min_seen_rate=0.25, remove_seen_rate=0.2, min_views_to_remove=6)
@@ -101,14 +102,15 @@ def test_confirmation_from_rendered_visibility():
     assert [b.target_id for b in out] == [1]  # reported without a box: confirmed, in view
     for k in range(3, 7):
         out = m.update([], depth, T, INTR, k, rendered_fraction=seen)
-    assert t.n_views == 7 and t.seen_rate == pytest.approx(2 / 7) and [b.target_id for b in out] == [1]
+    assert t.n_views == 7 and t.seen_rate == pytest.approx(2 / 7)
+    assert out == []  # kept, but stale: no CNN box within max_unconfirmed_frames (2) -> not reported
     hidden = {1: 0.05}
     for k in range(7, 12):
         m.update([], depth, T, INTR, k, rendered_fraction=hidden)
     assert t.n_views == 7 and t.seen_rate == pytest.approx(2 / 7)  # hidden views: not judged
     # the score alone would have removed it long ago: 0.4 * 1.06 * 0.94^10 < 0.3
     assert t.score < cfg.removal_threshold and len(m) == 1
-    m.update([], depth, T, INTR, 12, rendered_fraction=seen)  # 2/8 = 0.25: kept, still reported
+    m.update([], depth, T, INTR, 12, rendered_fraction=seen)  # 2/8 = 0.25: kept
     assert len(m) == 1
     m.update([], depth, T, INTR, 13, rendered_fraction=seen)  # 2/9 = 0.22: kept (>= 0.2)
     m.update([], depth, T, INTR, 14, rendered_fraction=seen)  # 2/10 = 0.2: kept

@@ -110,3 +110,17 @@ def test_mix_is_one_to_one_greedy_by_iou():
 def test_mix_rejects_bad_threshold():
     with pytest.raises(ValueError, match="iou_threshold"):
         mix([], [], 1.5, 1.06, 0.94, 0.94, 0.0)
+
+
+def test_mix_centre_match_associates_small_boxes_with_low_iou():
+    """Two 20x20 boxes shifted by 6 px in x and y: IoU = 14*14 / (800 - 196) = 0.3245 < 0.5, each
+    centre inside the other: associated with centre_min_iou 0.2, not with the paper's rule."""
+    a = [Box(100, 100, 20, 20, 0.5, "mouse", 64, 1)]
+    b = [Box(106, 106, 20, 20, 0.5, "mouse", 64, -1, observed=True)]
+    assert box_iou(a[0], b[0]) == pytest.approx(196 / 604)
+    assert len(mix(a, b, 0.5, 1.06, 0.94, 0.94, 0.0)) == 2
+    out = mix(a, b, 0.5, 1.06, 0.94, 0.94, 0.0, centre_min_iou=0.2)
+    assert len(out) == 1 and out[0].target_id == 1 and out[0].observed
+    # shifted by 11 px: centres fall outside each other's box -> not associated
+    c = [Box(111, 111, 20, 20, 0.5, "mouse", 64, -1)]
+    assert len(mix(a, c, 0.5, 1.06, 0.94, 0.94, 0.0, centre_min_iou=0.01)) == 2

@@ -18,6 +18,11 @@ class TargetMapConfig:
     # IoU (eq. 7) a same-label pair must exceed to be rewarded in MIX. The paper gives none; chosen by
     # the sweep in bench/bench_targets.py on the four synthetic presets.
     iou_threshold: float = 0.5
+    # A pair with IoU <= iou_threshold is still associated when each box's centre lies inside the
+    # other and their IoU exceeds this: the box of a small object (a mouse, ~30 px) loses half its
+    # IoU to a few pixels of prediction error, and a missed association makes a duplicate
+    # target. >= iou_threshold disables (the paper's rule).
+    centre_match_min_iou: float = 0.2
     # theta_conf of eq. 8: factor raising the mean score of a rewarded pair (capped at 1). Paper: 1.06.
     theta_conf: float = 1.06
     # theta_pun of eq. 9: factor decaying the score of an unmatched box. Paper: 0.94.

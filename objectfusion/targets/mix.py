@@ -15,6 +15,18 @@ def _merged_id(a: int, b: int) -> int:
     return min(ids) if ids else -1
 
 
+def _mutual_centres(a_xywh: np.ndarray, b_xywh: np.ndarray) -> np.ndarray:
+    """(N, M) bool: the centre of A[i] lies inside B[j] and the centre of B[j] inside A[i]."""
+    ca = a_xywh[:, :2] + 0.5 * a_xywh[:, 2:]
+    cb = b_xywh[:, :2] + 0.5 * b_xywh[:, 2:]
+
+    def inside(c, box):  # c (P, 2) points, box (Q, 4) -> (P, Q)
+        return ((c[:, None, 0] >= box[None, :, 0]) & (c[:, None, 0] <= box[None, :, 0] + box[None, :, 2])
+                & (c[:, None, 1] >= box[None, :, 1]) & (c[:, None, 1] <= box[None, :, 1] + box[None, :, 3]))
+
+    return inside(ca, b_xywh) & inside(cb, a_xywh).T
+
+
 def reward(box_a: Box, box_b: Box, theta_conf: float) -> Box:
     """reward(boxA, boxB), eq. 8: the pair's mean geometry with a raised score.
 
@@ -61,6 +73,7 @@ def mix(
     theta_pun_b: float,
     removal_threshold: float,
     compatible: Callable[[Sequence[str], Sequence[str]], np.ndarray] = labels_equal,
+    centre_min_iou: float = 1.0,
 ) -> list[Box]:
     """Map_C = MIX(Map_A, Map_B), Algorithm 2.
 
@@ -72,6 +85,11 @@ def mix(
     ``theta_pun_b`` (eq. 9; pass 1.0 to keep a map unchanged, as the paper does when mixing Map_tmp
     with Map_local). Boxes whose score falls below ``removal_threshold`` are dropped.
 
+    A pair whose IoU is at most ``iou_threshold`` is still rewarded when each box's centre lies
+    inside the other box and their IoU exceeds ``centre_min_iou`` (this project's: the box of a
+    small object -- a mouse, 30 px -- loses half its IoU to a few pixels of prediction error;
+    the default 1.0 disables it, the paper's rule).
+
     Output order: for each box of A in order, its rewarded or punished box; then B's unmatched boxes
     in order.
     """
@@ -82,7 +100,10 @@ def mix(
     matched_b = np.zeros(len(b), dtype=bool)
     if a and b:
         iou = iou_matrix(xywh_to_xyxy(boxes_xywh(a)), xywh_to_xyxy(boxes_xywh(b)))
-        allowed = (iou > iou_threshold) & compatible([x.label for x in a], [x.label for x in b])
+        overlap = iou > iou_threshold
+        if centre_min_iou < iou_threshold:
+            overlap |= (iou > centre_min_iou) & _mutual_centres(boxes_xywh(a), boxes_xywh(b))
+        allowed = overlap & compatible([x.label for x in a], [x.label for x in b])
         for i, j in greedy_match(iou, allowed):
             partner[i] = j
             matched_b[j] = True

@@ -39,7 +39,8 @@ Reading of Algorithm 1 implemented here (the paper leaves these points open):
   the map at the view's pose -- passed in by the pipeline as ``rendered_fraction`` -- or,
   without surfels, its projection is in view and not hidden by the measured depth) and the
   views in which a CNN box confirmed it; a target is reported once that seen rate (a running /
-  exponential mean over ``seen_window`` views) reaches ``min_seen_rate`` and removed when it
+  exponential mean over ``seen_window`` views) reaches ``min_seen_rate`` (instead of the score
+  threshold; confirmations and ``max_unconfirmed_frames`` still apply) and removed when it
   falls below ``remove_seen_rate`` after ``min_views_to_remove`` views. The fused score is still
   rewarded and punished, but removes only targets never confirmed (one-off false positives).
 * Merging (``merge_overlapping``, called after the labelling stage set 3D extents): two targets
@@ -266,9 +267,10 @@ class GlobalTargetMap:
             th, conf, pun = cfg.iou_threshold, cfg.theta_conf, cfg.theta_pun
             # "visibility": the score removes only never-confirmed targets (in _commit_ids)
             rm = cfg.removal_threshold if cfg.confirmation == "score" else 0.0
-            local = mix(boxes, local, th, conf, 1.0, pun, rm, compat)  # (2) CNN boxes judged after (4)
-            glob = mix(tmp, local, th, conf, 1.0, 1.0, rm, compat)  # (3) theta = 1: keep targets out of view
-            glob = mix(slam, glob, th, conf, pun, 1.0, rm, compat)  # (4)
+            cm = cfg.centre_match_min_iou
+            local = mix(boxes, local, th, conf, 1.0, pun, rm, compat, cm)  # (2) CNN boxes judged after (4)
+            glob = mix(tmp, local, th, conf, 1.0, 1.0, rm, compat, cm)  # (3) theta = 1: keep targets out of view
+            glob = mix(slam, glob, th, conf, pun, 1.0, rm, compat, cm)  # (4)
             # deferred punishment of CNN boxes that found no target in (2) or (4): new targets
             glob = [punish(b, pun) if b.target_id < 0 else b for b in glob]
             glob = [b for b in glob if b.score >= rm]
@@ -298,10 +300,14 @@ class GlobalTargetMap:
         """The output rule: score, confirmations, and a CNN confirmation within the latest
         ``max_unconfirmed_frames`` + 1 processed frames (this one included)."""
         cfg = self.config
-        if cfg.confirmation == "visibility":
-            return t.n_confirmations >= cfg.min_confirmations and t.seen_rate >= cfg.min_seen_rate
-        if b.score < cfg.output_score_threshold or t.n_confirmations < cfg.min_confirmations:
+        if t.n_confirmations < cfg.min_confirmations:
             return False
+        if cfg.confirmation == "visibility":
+            if t.seen_rate < cfg.min_seen_rate:
+                return False
+        elif b.score < cfg.output_score_threshold:
+            return False
+        # both rules: a stale box (no CNN box for a while) is not reported, so it labels no surfels
         return cfg.max_unconfirmed_frames < 0 or t.last_confirmed >= self._processed[0]
 
     # ------------------------------------------------------------------ steps
