@@ -294,7 +294,7 @@ detection:
     # random false-positive box side length range, as a fraction of the image's shorter side
     fp_max_size: 0.4
 
-# TargetMapConfig(iou_threshold: 'float' = 0.5, centre_match_min_iou: 'float' = 0.2, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 1, max_unconfirmed_frames: 'int' = 2, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8, association: "Literal['exact', 'confusion_sets', 'any']" = 'confusion_sets', confusion_sets: 'list[list[str]]' = <factory>, class_fusion: "Literal['histogram', 'bayes']" = 'histogram', confirmation: "Literal['score', 'visibility']" = 'visibility', seen_window: 'int' = 50, min_seen_rate: 'float' = 0.25, remove_seen_rate: 'float' = 0.1, min_views_to_remove: 'int' = 6, min_rendered_fraction: 'float' = 0.2, merge_min_overlap: 'float' = 0.5)
+# TargetMapConfig(iou_threshold: 'float' = 0.5, centre_match_min_iou: 'float' = 0.2, centre_match_max_px: 'float' = 48.0, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 2, max_unconfirmed_frames: 'int' = 2, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8, association: "Literal['exact', 'confusion_sets', 'any']" = 'confusion_sets', confusion_sets: 'list[list[str]]' = <factory>, class_fusion: "Literal['histogram', 'bayes']" = 'histogram', confirmation: "Literal['score', 'visibility']" = 'visibility', seen_window: 'int' = 50, min_seen_rate: 'float' = 0.25, remove_seen_rate: 'float' = 0.1, min_views_to_remove: 'int' = 6, min_rendered_fraction: 'float' = 0.2, merge_min_overlap: 'float' = 0.5)
 targets:
   # IoU (eq. 7) a same-label pair must exceed to be rewarded in MIX. The paper gives none; chosen
   # by the sweep in bench/bench_targets.py on the four synthetic presets.
@@ -304,6 +304,10 @@ targets:
   # IoU to a few pixels of prediction error, and a missed association makes a duplicate target. >=
   # iou_threshold disables (the paper's rule).
   centre_match_min_iou: 0.2
+  # ... only for pairs of boxes both smaller than this (square root of the area, pixels): the
+  # shifted duplicate of a large box has its centre inside it too (synthetic multi scene, fused P
+  # 0.978 with this limit at 48 px, 0.938 without). Pixels.
+  centre_match_max_px: 48.0
   # theta_conf of eq. 8: factor raising the mean score of a rewarded pair (capped at 1). Paper:
   # 1.06.
   theta_conf: 1.06
@@ -316,8 +320,9 @@ targets:
   # this.
   output_score_threshold: 0.5
   # A target is reported only after it has been matched (rewarded) at least this many times; 0
-  # reports a target from its first detection.
-  min_confirmations: 1
+  # reports a target from its first detection. 2 (was 1): a shifted duplicate box confirmed once
+  # by chance is not reported (bench_targets multi, "visibility": fused P 0.922 -> 0.978).
+  min_confirmations: 2
   # A target is reported only while a CNN box has confirmed it within the last this-many processed
   # frames before the current one (0: only when confirmed in this frame; -1: no limit). Bridges
   # detector misses without letting a stale prediction (a target that moved) linger.

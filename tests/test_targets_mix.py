@@ -119,8 +119,13 @@ def test_mix_centre_match_associates_small_boxes_with_low_iou():
     b = [Box(106, 106, 20, 20, 0.5, "mouse", 64, -1, observed=True)]
     assert box_iou(a[0], b[0]) == pytest.approx(196 / 604)
     assert len(mix(a, b, 0.5, 1.06, 0.94, 0.94, 0.0)) == 2
-    out = mix(a, b, 0.5, 1.06, 0.94, 0.94, 0.0, centre_min_iou=0.2)
+    out = mix(a, b, 0.5, 1.06, 0.94, 0.94, 0.0, centre_min_iou=0.2, centre_max_px=48)
     assert len(out) == 1 and out[0].target_id == 1 and out[0].observed
     # shifted by 11 px: centres fall outside each other's box -> not associated
     c = [Box(111, 111, 20, 20, 0.5, "mouse", 64, -1)]
     assert len(mix(a, c, 0.5, 1.06, 0.94, 0.94, 0.0, centre_min_iou=0.01)) == 2
+    # large boxes (60 px) are not matched by centres: a shifted duplicate stays apart
+    big_a = [Box(100, 100, 60, 60, 0.5, "tv", 62, 1)]
+    big_b = [Box(118, 118, 60, 60, 0.5, "tv", 62, -1, observed=True)]
+    assert box_iou(big_a[0], big_b[0]) < 0.5
+    assert len(mix(big_a, big_b, 0.5, 1.06, 0.94, 0.94, 0.0, centre_min_iou=0.2, centre_max_px=48)) == 2

@@ -23,6 +23,10 @@ class TargetMapConfig:
     # IoU to a few pixels of prediction error, and a missed association makes a duplicate
     # target. >= iou_threshold disables (the paper's rule).
     centre_match_min_iou: float = 0.2
+    # ... only for pairs of boxes both smaller than this (square root of the area, pixels): the
+    # shifted duplicate of a large box has its centre inside it too (synthetic multi scene, fused
+    # P 0.978 with this limit at 48 px, 0.938 without). Pixels.
+    centre_match_max_px: float = 48.0
     # theta_conf of eq. 8: factor raising the mean score of a rewarded pair (capped at 1). Paper: 1.06.
     theta_conf: float = 1.06
     # theta_pun of eq. 9: factor decaying the score of an unmatched box. Paper: 0.94.
@@ -32,8 +36,9 @@ class TargetMapConfig:
     # A global target in view is reported as a fused detection of the frame when its score is >= this.
     output_score_threshold: float = 0.5
     # A target is reported only after it has been matched (rewarded) at least this many times;
-    # 0 reports a target from its first detection.
-    min_confirmations: int = 1
+    # 0 reports a target from its first detection. 2 (was 1): a shifted duplicate box confirmed
+    # once by chance is not reported (bench_targets multi, "visibility": fused P 0.922 -> 0.978).
+    min_confirmations: int = 2
     # A target is reported only while a CNN box has confirmed it within the last this-many processed
     # frames before the current one (0: only when confirmed in this frame; -1: no limit). Bridges
     # detector misses without letting a stale prediction (a target that moved) linger.

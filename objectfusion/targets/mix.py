@@ -74,6 +74,7 @@ def mix(
     removal_threshold: float,
     compatible: Callable[[Sequence[str], Sequence[str]], np.ndarray] = labels_equal,
     centre_min_iou: float = 1.0,
+    centre_max_px: float = float("inf"),
 ) -> list[Box]:
     """Map_C = MIX(Map_A, Map_B), Algorithm 2.
 
@@ -88,7 +89,9 @@ def mix(
     A pair whose IoU is at most ``iou_threshold`` is still rewarded when each box's centre lies
     inside the other box and their IoU exceeds ``centre_min_iou`` (this project's: the box of a
     small object -- a mouse, 30 px -- loses half its IoU to a few pixels of prediction error;
-    the default 1.0 disables it, the paper's rule).
+    the default 1.0 disables it, the paper's rule); only pairs of boxes both smaller than
+    ``centre_max_px`` (square root of the area, pixels): a large box's shifted duplicate has its
+    centre inside it too.
 
     Output order: for each box of A in order, its rewarded or punished box; then B's unmatched boxes
     in order.
@@ -102,7 +105,9 @@ def mix(
         iou = iou_matrix(xywh_to_xyxy(boxes_xywh(a)), xywh_to_xyxy(boxes_xywh(b)))
         overlap = iou > iou_threshold
         if centre_min_iou < iou_threshold:
-            overlap |= (iou > centre_min_iou) & _mutual_centres(boxes_xywh(a), boxes_xywh(b))
+            xa, xb = boxes_xywh(a), boxes_xywh(b)
+            small = (np.sqrt(xa[:, 2] * xa[:, 3])[:, None] < centre_max_px) & (np.sqrt(xb[:, 2] * xb[:, 3])[None, :] < centre_max_px)
+            overlap |= (iou > centre_min_iou) & small & _mutual_centres(xa, xb)
         allowed = overlap & compatible([x.label for x in a], [x.label for x in b])
         for i, j in greedy_match(iou, allowed):
             partner[i] = j
