@@ -26,8 +26,8 @@ def two_targets(cls_a, cid_a, cls_b, cid_b, **cfg) -> GlobalTargetMap:
 
 
 def test_confusable_targets_at_the_same_place_merge():
-    """tv and laptop targets whose surfel boxes (0.5 x 0.4 x 0.1 m at the same place, one shifted
-    by 5 cm) overlap by 90 %: one target, the older id, both class votes."""
+    """tv and laptop targets whose surfel boxes (0.5 x 0.4 x 0.1 m, one shifted by 5 cm) have a
+    3D IoU of 0.45 / 0.55 = 0.82: one target, the older id, both class votes."""
     m = two_targets("tv", 62, "laptop", 63)
     m.set_geometry(1, [0.0, 0.0, 1.5], [0.5, 0.4, 0.1], 500)
     m.set_geometry(2, [0.05, 0.0, 1.5], [0.5, 0.4, 0.1], 400)
@@ -55,6 +55,12 @@ def test_physically_separate_targets_do_not_merge():
     m = two_targets("cup", 41, "cup", 41)
     m.set_geometry(1, [0.0, 0.0, 1.0], [0.08, 0.1, 0.08], 80)
     m.set_geometry(2, [0.03, 0.0, 1.2], [0.08, 0.1, 0.08], 80)
+    assert m.merge_overlapping() == {} and len(m) == 2
+    # a chair whose surfel box swelled (a few wrong surfels, 1.5 m wide) contains its neighbour
+    # chair: IoU 0.5 * 0.9 * 0.5 / (1.5 * 0.9 * 0.6) = 0.28 < 0.4 -> kept apart
+    m = two_targets("chair", 56, "chair", 56)
+    m.set_geometry(1, [0.0, 0.0, 2.0], [1.5, 0.9, 0.6], 3000)
+    m.set_geometry(2, [0.4, 0.0, 2.0], [0.5, 0.9, 0.5], 900)
     assert m.merge_overlapping() == {} and len(m) == 2
 
 

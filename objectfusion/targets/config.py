@@ -101,7 +101,10 @@ class TargetMapConfig:
     # of its labelled surfels appear in the render of the map at the view's pose (in the image and
     # in front of everything else). Unitless, [0, 1].
     min_rendered_fraction: float = 0.2
-    # Two targets are merged into one (the older id survives) when the intersection of their 3D
-    # boxes is at least this fraction of the smaller box's volume and their classes are compatible
-    # (``association``). Physically separate objects do not overlap. Unitless, (0, 1]; > 1 disables.
-    merge_min_overlap: float = 0.5
+    # Two targets are merged into one (the older id survives) when the 3D IoU (intersection over
+    # union of volumes) of their boxes is at least this and their classes are compatible
+    # (``association``). Physically separate objects do not overlap. IoU, not intersection over
+    # the smaller box: a surfel box swollen by a few wrongly labelled surfels contains its
+    # neighbours (synthetic multi scene: chairs round a table were merged, chair IoU 0.61 -> 0.42).
+    # Unitless, (0, 1]; > 1 disables.
+    merge_min_iou: float = 0.4

@@ -44,8 +44,8 @@ Reading of Algorithm 1 implemented here (the paper leaves these points open):
   falls below ``remove_seen_rate`` after ``min_views_to_remove`` views. The fused score is still
   rewarded and punished, but removes only targets never confirmed (one-off false positives).
 * Merging (``merge_overlapping``, called after the labelling stage set 3D extents): two targets
-  whose 3D boxes overlap by at least ``merge_min_overlap`` of the smaller one and whose classes
-  are compatible become one (the older id); their class evidence and counts are added.
+  whose 3D boxes have an IoU of at least ``merge_min_iou`` and whose classes are compatible
+  become one (the older id); their class evidence and counts are added.
 * Ids: a rewarded pair keeps the older (smaller) id; the younger target of a merged pair is
   deleted. New targets get ids from the map's own counter. A target that never got a 3D anchor
   (no valid depth even in the widened patch, no stored centre) can be neither predicted nor
@@ -475,15 +475,15 @@ class GlobalTargetMap:
         return [b for b in glob if b.target_id not in drop]
 
     def merge_overlapping(self) -> dict[int, int]:
-        """Merge targets whose 3D boxes (extents from the labelling stage) overlap by at least
-        ``merge_min_overlap`` of the smaller box's volume and whose classes are compatible
+        """Merge targets whose 3D boxes (extents from the labelling stage) have an IoU of at least
+        ``merge_min_iou`` and whose classes are compatible
         (``association``). The older (smaller) id survives and takes the other's class evidence,
         confirmations and views. Returns {removed id: surviving id} (the caller relabels the
         surfels of removed ids). Pairs are taken by decreasing overlap, so chains resolve."""
         cfg = self.config
-        if cfg.merge_min_overlap > 1:
+        if cfg.merge_min_iou > 1:
             return {}
-        ts = [t for t in self.targets if t.extent is not None and t.center_w is not None]
+        ts = [t for t in self.targets if t.extent is not None and t.center_w is not None and t.geometry_from_surfels]
         if len(ts) < 2:
             return {}
         c = np.array([t.center_w for t in ts])
@@ -492,8 +492,8 @@ class GlobalTargetMap:
         lo, hi = c - e / 2, c + e / 2
         inter = np.clip(np.minimum(hi[:, None], hi[None]) - np.maximum(lo[:, None], lo[None]), 0, None).prod(axis=2)
         vol = e.prod(axis=1)
-        overlap = inter / np.minimum(vol[:, None], vol[None])
-        ok = (overlap >= cfg.merge_min_overlap) & self.groups.matrix([t.class_name for t in ts], [t.class_name for t in ts])
+        overlap = inter / (vol[:, None] + vol[None] - inter)
+        ok = (overlap >= cfg.merge_min_iou) & self.groups.matrix([t.class_name for t in ts], [t.class_name for t in ts])
         ok &= np.triu(np.ones_like(ok), 1).astype(bool)
         merged: dict[int, int] = {}
         for i, j in zip(*np.nonzero(ok)):
@@ -519,10 +519,9 @@ class GlobalTargetMap:
         mode = class_mode(keep.class_evidence, keep.class_id)
         if mode >= 0:
             keep.class_id, keep.class_name = mode, class_name(mode)
-        n = keep.n_views + gone.n_views
-        if n > 0:
-            keep.seen_rate = (keep.seen_rate * keep.n_views + gone.seen_rate * gone.n_views) / n
-        keep.n_views = n
+        # both were judged in (mostly) the same views: the object was seen when either was
+        keep.seen_rate = max(keep.seen_rate, gone.seen_rate)
+        keep.n_views = max(keep.n_views, gone.n_views)
         keep.n_confirmations += gone.n_confirmations + 1  # gone's creating detection confirms keep
         keep.last_confirmed = max(keep.last_confirmed, gone.last_confirmed)
         keep.score = max(keep.score, gone.score)
