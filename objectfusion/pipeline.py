@@ -164,7 +164,8 @@ class ObjectFusionPipeline:
         alive = {t.id for t in self.targets.targets}
         for g in map_target_geometries(state, positions, self.config.segmentation.min_probability):
             if g.target_id in alive:
-                self.targets.set_geometry(g.target_id, g.center_w, g.extent, g.n_surfels)
+                # the trimmed box: stray surfels would swell the projected box and the merge test
+                self.targets.set_geometry(g.target_id, 0.5 * (g.core_min + g.core_max), g.core_max - g.core_min, g.n_surfels)
         # One object, one target: overlapping targets of compatible classes become one, and their
         # surfels carry the surviving id.
         merged = self.targets.merge_overlapping()

@@ -278,7 +278,9 @@ class TargetGeometry:
 
     center_w: (3,) centroid; aabb_min / aabb_max: (3,) axis-aligned box; extent: (3,) aabb size;
     obb_center: (3,), obb_rotation: (3, 3) columns = box axes, obb_extent: (3,) side lengths of the
-    PCA-oriented box; n_surfels: surfels counted.
+    PCA-oriented box; n_surfels: surfels counted. core_min / core_max: (3,) the axis-aligned box of
+    the central (1 - 2 trim) of its surfels per axis (quantiles ``trim`` and 1 - ``trim``): a few
+    wrongly labelled surfels far away (the wall behind a person) do not swell it.
     """
 
     target_id: int
@@ -291,6 +293,8 @@ class TargetGeometry:
     obb_rotation: np.ndarray
     obb_extent: np.ndarray
     n_surfels: int
+    core_min: np.ndarray | None = None
+    core_max: np.ndarray | None = None
 
 
 def _np(x) -> np.ndarray:
@@ -302,7 +306,7 @@ def _segment_reduce(values: np.ndarray, order: np.ndarray, starts: np.ndarray, u
     return ufunc.reduceat(values[order], starts, axis=0)
 
 
-def target_geometries(positions, target_of, class_of: dict[int, int] | None = None) -> list[TargetGeometry]:
+def target_geometries(positions, target_of, class_of: dict[int, int] | None = None, trim: float = 0.05) -> list[TargetGeometry]:
     """Geometry per target from surfel positions (N, 3) and their target id (N,) (0 = none)
     (torch or numpy), vectorised over surfels in numpy (segment reductions after one sort of the
     target ids; one batched 3x3 eigen problem per target). ``class_of`` maps target id -> class
@@ -334,12 +338,17 @@ def target_geometries(positions, target_of, class_of: dict[int, int] | None = No
     plo = _segment_reduce(proj, order, starts, np.minimum)
     phi = _segment_reduce(proj, order, starts, np.maximum)
     obb_c = mean + np.einsum("tjk,tk->tj", axes, (plo + phi) / 2)
+    # trimmed box: per-target quantiles of the sorted positions (one loop over targets, not surfels)
+    ps = pos[order]
+    ends = np.r_[starts[1:], len(tid)]
+    core = [np.quantile(ps[a:b], [trim, 1.0 - trim], axis=0) for a, b in zip(starts, ends)]
     out = []
     for i, t in enumerate(tids.tolist()):
         out.append(TargetGeometry(
             target_id=int(t), class_id=int((class_of or {}).get(int(t), -1)), center_w=mean[i],
             aabb_min=lo[i], aabb_max=hi[i], extent=hi[i] - lo[i],
             obb_center=obb_c[i], obb_rotation=axes[i], obb_extent=phi[i] - plo[i], n_surfels=int(cnt[i]),
+            core_min=core[i][0], core_max=core[i][1],
         ))
     return out
 
