@@ -241,11 +241,15 @@ detection:
   device: auto
   # test-time tiling (bundled ONNX detectors): also run on a tiles_cols x tiles_rows grid of
   # overlapping crops and merge by NMS (small objects appear larger in a crop); 1 x 1 = off. Costs
-  # 1 + cols x rows detector calls per frame. See bench/bench_detectors.py.
-  tiles_cols: 1
+  # 1 + cols x rows detector calls per frame. See bench/bench_detectors.py. 2 x 1 is the default:
+  # on the TUM desk sample NanoDet then finds the keyboard in 43 of 63 processed frames instead of
+  # 3, the mouse in 41 instead of 17, cups in 53 instead of 22, for 3 calls a frame.
+  tiles_cols: 2
   # test-time tiling (bundled ONNX detectors): also run on a tiles_cols x tiles_rows grid of
   # overlapping crops and merge by NMS (small objects appear larger in a crop); 1 x 1 = off. Costs
-  # 1 + cols x rows detector calls per frame. See bench/bench_detectors.py.
+  # 1 + cols x rows detector calls per frame. See bench/bench_detectors.py. 2 x 1 is the default:
+  # on the TUM desk sample NanoDet then finds the keyboard in 43 of 63 processed frames instead of
+  # 3, the mouse in 41 instead of 17, cups in 53 instead of 22, for 3 calls a frame.
   tiles_rows: 1
   # overlap of neighbouring tiles, fraction of a tile's size
   tiles_overlap: 0.25

@@ -76,15 +76,26 @@ def create_from_config(cfg: DetectionConfig, sequence_dir: Optional[str] = None)
         options.update(seed=cfg.seed, noise=cfg.simulated)
         if cfg.score_threshold is not None:
             options["score_threshold"] = cfg.score_threshold
+    return with_test_time_options(create(cfg.detector, **options), cfg)
+
+
+def with_test_time_options(det: Detector, cfg: DetectionConfig) -> Detector:
+    """``det`` (a bundled nanodet / ssd / torchvision detector) wrapped with the config's test-time
+    options: tiling (``tiles_cols`` x ``tiles_rows``) and class-specific score thresholds (the
+    inner detector's own threshold is lowered to the lowest of them). Other detectors (replay,
+    simulated) are returned as they are."""
+    base, _ = _split(cfg.detector)
+    if base not in ("nanodet", "ssd", "torchvision"):
+        return det
     thresholds = {}
-    if base in ("nanodet", "ssd", "torchvision") and cfg.class_score_thresholds:
+    if cfg.class_score_thresholds:
         from detection.class_thresholds import parse_class_thresholds
 
         thresholds = parse_class_thresholds(cfg.class_score_thresholds)
-        default = cfg.score_threshold if cfg.score_threshold is not None else _DEFAULT_SCORE[base]
-        options["score_threshold"] = min(default, *thresholds.values())
-    det = create(cfg.detector, **options)
-    if cfg.tiles_cols * cfg.tiles_rows > 1 and base in ("nanodet", "ssd", "torchvision"):
+        default = float(getattr(det, "score_threshold", cfg.score_threshold or 0.0))
+        if hasattr(det, "score_threshold"):
+            det.score_threshold = min(default, *thresholds.values())
+    if cfg.tiles_cols * cfg.tiles_rows > 1:
         from detection.tiling import TiledDetector
 
         det = TiledDetector(det, cfg.tiles_cols, cfg.tiles_rows, cfg.tiles_overlap)
@@ -93,10 +104,6 @@ def create_from_config(cfg: DetectionConfig, sequence_dir: Optional[str] = None)
 
         det = ClassThresholdDetector(det, thresholds, default)
     return det
-
-
-# the bundled detectors' own default score thresholds (their constructors' defaults)
-_DEFAULT_SCORE = {"nanodet": 0.35, "ssd": 0.5, "torchvision": 0.5}
 
 
 def create_scheduler(cfg: DetectionConfig, detector: Optional[Detector] = None,

@@ -14,6 +14,7 @@ import torch
 from tqdm import tqdm
 
 import detection
+from detection.factory import with_test_time_options
 from surfels.map_io import save_map
 from surfels.trajectory import atomic_write_text, write_tum_trajectory
 
@@ -62,7 +63,7 @@ def build_detector(config: RunConfig, dataset: Dataset):
             options["model_path"] = d.model_path
     elif name == "torchvision" and d.model_path:
         options["weights_path"] = d.model_path
-    return detection.create(name, **options)
+    return with_test_time_options(detection.create(name, **options), d)
 
 
 class _FrameImageWriter:

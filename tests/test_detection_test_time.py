@@ -63,7 +63,7 @@ def test_class_thresholds_filter_per_class():
 def test_factory_wraps_the_bundled_detector():
     from detection.factory import create_from_config
 
-    det = create_from_config(DetectionConfig(detector="nanodet", device="cpu", tiles_cols=2,
+    det = create_from_config(DetectionConfig(detector="nanodet", device="cpu", tiles_cols=2, tiles_rows=1,
                                              class_score_thresholds=["keyboard=0.3"]))
     assert isinstance(det, ClassThresholdDetector) and isinstance(det.inner, TiledDetector)
     assert det.inner.inner.score_threshold == pytest.approx(0.3) and det.default == pytest.approx(0.35)
