@@ -298,7 +298,7 @@ detection:
     # random false-positive box side length range, as a fraction of the image's shorter side
     fp_max_size: 0.4
 
-# TargetMapConfig(iou_threshold: 'float' = 0.5, centre_match_min_iou: 'float' = 0.2, centre_match_max_px: 'float' = 48.0, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 2, max_unconfirmed_frames: 'int' = 2, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8, association: "Literal['exact', 'confusion_sets', 'any']" = 'confusion_sets', confusion_sets: 'list[list[str]]' = <factory>, class_fusion: "Literal['histogram', 'bayes']" = 'histogram', confirmation: "Literal['score', 'visibility']" = 'visibility', seen_window: 'int' = 50, min_seen_rate: 'float' = 0.25, remove_seen_rate: 'float' = 0.1, min_views_to_remove: 'int' = 6, min_rendered_fraction: 'float' = 0.2, merge_min_iou: 'float' = 0.4)
+# TargetMapConfig(iou_threshold: 'float' = 0.5, centre_match_min_iou: 'float' = 0.2, centre_match_max_px: 'float' = 48.0, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 2, max_unconfirmed_frames: 'int' = 2, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8, association: "Literal['exact', 'confusion_sets', 'any']" = 'confusion_sets', confusion_sets: 'list[list[str]]' = <factory>, class_fusion: "Literal['histogram', 'bayes']" = 'histogram', confirmation: "Literal['score', 'visibility']" = 'visibility', seen_window: 'int' = 50, min_seen_rate: 'float' = 0.25, remove_seen_rate: 'float' = 0.1, min_views_to_remove: 'int' = 6, min_rendered_fraction: 'float' = 0.2, merge_min_iou: 'float' = 0.4, fragment_min_contained: 'float' = 0.8, fragment_max_surfel_ratio: 'float' = 0.2, min_object_surfels: 'int' = 20)
 targets:
   # IoU (eq. 7) a same-label pair must exceed to be rewarded in MIX. The paper gives none; chosen
   # by the sweep in bench/bench_targets.py on the four synthetic presets.
@@ -401,6 +401,19 @@ targets:
   # (synthetic multi scene: chairs round a table were merged, chair IoU 0.61 -> 0.42). Unitless,
   # (0, 1]; > 1 disables.
   merge_min_iou: 0.4
+  # A target is also merged into a compatible one when at least this fraction of its 3D box lies
+  # inside the other's and it has at most ``fragment_max_surfel_ratio`` of the other's surfels: a
+  # fragment (a few surfels of the monitor labelled by a second, smaller box) inside the object.
+  # Unitless, (0, 1]; > 1 disables.
+  fragment_min_contained: 0.8
+  # A target is also merged into a compatible one when at least this fraction of its 3D box lies
+  # inside the other's and it has at most ``fragment_max_surfel_ratio`` of the other's surfels: a
+  # fragment (a few surfels of the monitor labelled by a second, smaller box) inside the object.
+  # Unitless, (0, 1]; > 1 disables.
+  fragment_max_surfel_ratio: 0.2
+  # objects.json lists a target only when at least this many surfels carry it: one or two labelled
+  # surfels are a labelling accident, not an object. Count.
+  min_object_surfels: 20
 
 # Per-surfel label fusion (eq. 16-18) and the per-box surfel selection (Algorithm 3).
 labelling:

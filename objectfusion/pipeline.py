@@ -202,7 +202,7 @@ class ObjectFusionPipeline:
         out = []
         for g in geos:
             t = targets.get(int(g.target_id))
-            if t is None:
+            if t is None or g.n_surfels < self.config.targets.min_object_surfels:
                 continue
             cid = t.class_id if t.class_id >= 0 else g.class_id
             out.append({

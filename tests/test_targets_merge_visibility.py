@@ -135,3 +135,17 @@ def test_score_rule_removes_what_visibility_keeps():
     for k in range(2, 12):
         m.update([], depth, T, INTR, k)
     assert len(m) == 0 and m.totals.removed_score == 1
+
+
+def test_a_fragment_inside_its_object_is_merged():
+    """A 'laptop' target of 12 surfels whose 10 x 10 x 10 cm box lies inside the 'tv' monitor's
+    (IoU 0.001 / 0.06: far below merge_min_iou) merges as a fragment; the same box with as many
+    surfels as the monitor (an object of its own in front of it) does not."""
+    m = two_targets("tv", 62, "laptop", 63)
+    m.set_geometry(1, [0.0, 0.0, 1.5], [0.6, 0.4, 0.25], 3000)
+    m.set_geometry(2, [0.1, 0.05, 1.5], [0.1, 0.1, 0.1], 12)
+    assert m.merge_overlapping() == {2: 1}
+    m = two_targets("tv", 62, "laptop", 63)
+    m.set_geometry(1, [0.0, 0.0, 1.5], [0.6, 0.4, 0.25], 3000)
+    m.set_geometry(2, [0.1, 0.05, 1.5], [0.1, 0.1, 0.1], 1000)
+    assert m.merge_overlapping() == {}

@@ -108,3 +108,12 @@ class TargetMapConfig:
     # neighbours (synthetic multi scene: chairs round a table were merged, chair IoU 0.61 -> 0.42).
     # Unitless, (0, 1]; > 1 disables.
     merge_min_iou: float = 0.4
+    # A target is also merged into a compatible one when at least this fraction of its 3D box lies
+    # inside the other's and it has at most ``fragment_max_surfel_ratio`` of the other's surfels:
+    # a fragment (a few surfels of the monitor labelled by a second, smaller box) inside the object.
+    # Unitless, (0, 1]; > 1 disables.
+    fragment_min_contained: float = 0.8
+    fragment_max_surfel_ratio: float = 0.2
+    # objects.json lists a target only when at least this many surfels carry it: one or two
+    # labelled surfels are a labelling accident, not an object. Count.
+    min_object_surfels: int = 20

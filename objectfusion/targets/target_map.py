@@ -476,7 +476,9 @@ class GlobalTargetMap:
 
     def merge_overlapping(self) -> dict[int, int]:
         """Merge targets whose 3D boxes (extents from the labelling stage) have an IoU of at least
-        ``merge_min_iou`` and whose classes are compatible
+        ``merge_min_iou`` (or one is a fragment inside the other: ``fragment_min_contained`` of
+        its box inside, at most ``fragment_max_surfel_ratio`` of the other's surfels) and whose
+        classes are compatible
         (``association``). The older (smaller) id survives and takes the other's class evidence,
         confirmations and views. Returns {removed id: surviving id} (the caller relabels the
         surfels of removed ids). Pairs are taken by decreasing overlap, so chains resolve."""
@@ -493,10 +495,18 @@ class GlobalTargetMap:
         inter = np.clip(np.minimum(hi[:, None], hi[None]) - np.maximum(lo[:, None], lo[None]), 0, None).prod(axis=2)
         vol = e.prod(axis=1)
         overlap = inter / (vol[:, None] + vol[None] - inter)
-        ok = (overlap >= cfg.merge_min_iou) & self.groups.matrix([t.class_name for t in ts], [t.class_name for t in ts])
+        # fragments: most of the smaller box inside the other, few surfels relative to it
+        n = np.array([max(t.n_surfels, 1) for t in ts], dtype=np.float64)
+        small_in = inter / np.minimum(vol[:, None], vol[None])
+        ratio = np.minimum(n[:, None], n[None]) / np.maximum(n[:, None], n[None])
+        fragment = (small_in >= cfg.fragment_min_contained) & (ratio <= cfg.fragment_max_surfel_ratio)
+        ok = ((overlap >= cfg.merge_min_iou) | fragment) & self.groups.matrix([t.class_name for t in ts], [t.class_name for t in ts])
         ok &= np.triu(np.ones_like(ok), 1).astype(bool)
+        overlap = np.maximum(overlap, np.where(fragment, small_in, 0.0))
         merged: dict[int, int] = {}
-        for i, j in zip(*np.nonzero(ok)):
+        pi, pj = np.nonzero(ok)
+        by_overlap = np.argsort(-overlap[pi, pj], kind="stable")
+        for i, j in zip(pi[by_overlap], pj[by_overlap]):
             ta, tb = ts[i], ts[j]
             if ta.id in merged or tb.id in merged:
                 continue
