@@ -306,11 +306,14 @@ def _segment_reduce(values: np.ndarray, order: np.ndarray, starts: np.ndarray, u
     return ufunc.reduceat(values[order], starts, axis=0)
 
 
-def target_geometries(positions, target_of, class_of: dict[int, int] | None = None, trim: float = 0.05) -> list[TargetGeometry]:
+def target_geometries(positions, target_of, class_of: dict[int, int] | None = None,
+                      trim: float | None = None) -> list[TargetGeometry]:
     """Geometry per target from surfel positions (N, 3) and their target id (N,) (0 = none)
     (torch or numpy), vectorised over surfels in numpy (segment reductions after one sort of the
     target ids; one batched 3x3 eigen problem per target). ``class_of`` maps target id -> class
-    id (-1 when absent). OBB axes are eigenvectors: their signs are arbitrary."""
+    id (-1 when absent). trim: also the trimmed box core_min / core_max (quantiles trim, 1 - trim
+    per axis; one quantile call per target); None: core = the min / max box. OBB axes are
+    eigenvectors: their signs are arbitrary."""
     tid_all = _np(target_of).reshape(-1)
     keep = tid_all > 0
     if not keep.any():
@@ -339,9 +342,12 @@ def target_geometries(positions, target_of, class_of: dict[int, int] | None = No
     phi = _segment_reduce(proj, order, starts, np.maximum)
     obb_c = mean + np.einsum("tjk,tk->tj", axes, (plo + phi) / 2)
     # trimmed box: per-target quantiles of the sorted positions (one loop over targets, not surfels)
-    ps = pos[order]
-    ends = np.r_[starts[1:], len(tid)]
-    core = [np.quantile(ps[a:b], [trim, 1.0 - trim], axis=0) for a, b in zip(starts, ends)]
+    if trim is None:  # no trimmed box asked for (the per-frame geometries): the min / max box
+        core = list(zip(lo, hi))
+    else:
+        ps = pos[order]
+        ends = np.r_[starts[1:], len(tid)]
+        core = [np.quantile(ps[a:b], [trim, 1.0 - trim], axis=0) for a, b in zip(starts, ends)]
     out = []
     for i, t in enumerate(tids.tolist()):
         out.append(TargetGeometry(
@@ -353,7 +359,8 @@ def target_geometries(positions, target_of, class_of: dict[int, int] | None = No
     return out
 
 
-def map_target_geometries(state: LabelState, positions, min_probability: float = 0.5) -> list[TargetGeometry]:
+def map_target_geometries(state: LabelState, positions, min_probability: float = 0.5,
+                          trim: float = 0.05) -> list[TargetGeometry]:
     """Geometry of every target over the whole map: surfels whose instance is set and whose most
     probable label is a class with probability >= ``min_probability``. O(N) over the map (numpy):
     call it when the targets need refreshing, not necessarily every frame. The class of a target
@@ -365,7 +372,7 @@ def map_target_geometries(state: LabelState, positions, min_probability: float =
     if not ok.any():
         return []
     tid = np.where(ok, inst, 0)
-    geo = target_geometries(_np(positions), tid)
+    geo = target_geometries(_np(positions), tid, trim=trim)
     t_ok, l_ok = tid[ok].astype(np.int64), label[ok]
     tids = np.array([g.target_id for g in geo], dtype=np.int64)
     row = np.searchsorted(tids, t_ok)
