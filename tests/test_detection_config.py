@@ -52,8 +52,11 @@ def test_create_from_config_simulated_uses_sequence_dir(tmp_path):
 
 
 def test_create_from_config_onnx_options():
-    det = create_from_config(DetectionConfig(detector="ssd", score_threshold=0.6, nms_iou=0.4, device="cpu"))
+    det = create_from_config(DetectionConfig(detector="ssd", score_threshold=0.6, nms_iou=0.4, device="cpu", tiles_cols=1))
     assert (det.name, det.score_threshold, det.nms_iou) == ("ssd", 0.6, 0.4)
+    # the default config adds 2x1 test-time tiles around the same detector
+    tiled = create_from_config(DetectionConfig(detector="ssd", score_threshold=0.6, device="cpu"))
+    assert tiled.name == "ssd+tiles2x1" and tiled.inner.score_threshold == 0.6
 
 
 def test_detection_never_imports_objectfusion_or_surfels():
