@@ -60,6 +60,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from detection.types import Detection
+from detection.vocabulary import class_name
 from objectfusion.targets.boxes import Box, boxes_xywh
 from objectfusion.targets.classes import (
     ClassGroups,
@@ -126,8 +127,6 @@ class Target:
     def class_distribution(self) -> dict[str, float]:
         """The fused class distribution as {class name: probability}, classes with evidence only
         (histogram) or above 1e-3 (bayes), most probable first."""
-        from detection.vocabulary import class_name  # the COCO-80 names
-
         if self.class_evidence is None:
             return {self.class_name: 1.0}
         p = class_distribution(self.class_evidence)
@@ -431,8 +430,6 @@ class GlobalTargetMap:
 
     def _add_class_evidence(self, t: Target, class_id: int, score: float) -> None:
         """Fuse one detection's class into the target's distribution; its class becomes the mode."""
-        from detection.vocabulary import class_name  # the COCO-80 names
-
         if t.class_evidence is None:
             t.class_evidence = new_class_evidence(self.config.class_fusion)
         t.class_evidence = update_class_evidence(t.class_evidence, class_id, score, self.config.class_fusion)
@@ -520,8 +517,6 @@ class GlobalTargetMap:
 
     def _absorb(self, keep: Target, gone: Target) -> None:
         """``keep`` takes ``gone``'s evidence and counts (one object seen as two targets)."""
-        from detection.vocabulary import class_name
-
         rule = self.config.class_fusion
         a = keep.class_evidence if keep.class_evidence is not None else new_class_evidence(rule)
         b = gone.class_evidence if gone.class_evidence is not None else new_class_evidence(rule)
