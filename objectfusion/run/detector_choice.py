@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import detection
+from detection.factory import with_test_time_options
 
 from objectfusion.config import RunConfig
 from objectfusion.datasets import Dataset, DatasetError
@@ -34,4 +35,4 @@ def build_detector(config: RunConfig, dataset: Dataset):
             options["model_path"] = d.model_path
     elif name == "torchvision" and d.model_path:
         options["weights_path"] = d.model_path
-    return detection.create(name, **options)
+    return with_test_time_options(detection.create(name, **options), d)

@@ -2,7 +2,15 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Literal
+
+
+def _default_confusion_sets() -> list[list[str]]:
+    # Classes NanoDet / SSD call one object by on real desk frames (TUM fr1: a monitor is "tv"
+    # 17 times and "laptop" 30 times in 63 frames); see objectfusion/targets/classes.py.
+    return [["tv", "laptop"], ["cup", "bowl", "vase", "wine glass"], ["chair", "couch", "bench"],
+            ["book"], ["keyboard", "remote", "cell phone"]]
 
 
 @dataclass
@@ -10,6 +18,15 @@ class TargetMapConfig:
     # IoU (eq. 7) a same-label pair must exceed to be rewarded in MIX. The paper gives none; chosen by
     # the sweep in bench/bench_targets.py on the four synthetic presets.
     iou_threshold: float = 0.5
+    # A pair with IoU <= iou_threshold is still associated when each box's centre lies inside the
+    # other and their IoU exceeds this: the box of a small object (a mouse, ~30 px) loses half its
+    # IoU to a few pixels of prediction error, and a missed association makes a duplicate
+    # target. >= iou_threshold disables (the paper's rule).
+    centre_match_min_iou: float = 0.2
+    # ... only for pairs of boxes both smaller than this (square root of the area, pixels): the
+    # shifted duplicate of a large box has its centre inside it too (synthetic multi scene, fused
+    # P 0.978 with this limit at 48 px, 0.938 without). Pixels.
+    centre_match_max_px: float = 48.0
     # theta_conf of eq. 8: factor raising the mean score of a rewarded pair (capped at 1). Paper: 1.06.
     theta_conf: float = 1.06
     # theta_pun of eq. 9: factor decaying the score of an unmatched box. Paper: 0.94.
@@ -19,8 +36,9 @@ class TargetMapConfig:
     # A global target in view is reported as a fused detection of the frame when its score is >= this.
     output_score_threshold: float = 0.5
     # A target is reported only after it has been matched (rewarded) at least this many times;
-    # 0 reports a target from its first detection.
-    min_confirmations: int = 1
+    # 0 reports a target from its first detection. 2 (was 1): a shifted duplicate box confirmed
+    # once by chance is not reported (bench_targets multi, "visibility": fused P 0.922 -> 0.978).
+    min_confirmations: int = 2
     # A target is reported only while a CNN box has confirmed it within the last this-many processed
     # frames before the current one (0: only when confirmed in this frame; -1: no limit). Bridges
     # detector misses without letting a stale prediction (a target that moved) linger.
@@ -47,3 +65,55 @@ class TargetMapConfig:
     # Running average of a target's world centre: the newest observation gets weight at least
     # 1 / (this + 1), so a target that moves is followed (observation count is capped here).
     center_max_weight: int = 8
+    # Which labels MIX may associate: "exact" (same label, the paper), "confusion_sets" (same
+    # label or both in one set of ``confusion_sets``: geometry first, a monitor called tv, then
+    # laptop, stays one target), "any" (class-agnostic, geometry only).
+    association: Literal["exact", "confusion_sets", "any"] = "confusion_sets"
+    # Groups of class names (COCO-80) the detector confuses for one object (association
+    # "confusion_sets"); a name in no group is compatible with itself only.
+    confusion_sets: list[list[str]] = field(default_factory=_default_confusion_sets)
+    # How a target's class distribution fuses the classes of the detections that confirm it:
+    # "histogram" (score-weighted counts, normalised) or "bayes" (SemanticFusion's recursive
+    # Bayesian update with likelihood = score for the detected class). The target's class is the
+    # mode. The histogram is the default: on real frames a wrong label at a high score should not
+    # outvote many right ones (a product of likelihoods lets few confident frames dominate).
+    class_fusion: Literal["histogram", "bayes"] = "histogram"
+    # How targets are confirmed and removed: "score" (the paper: reported while the fused score
+    # is >= output_score_threshold, removed below removal_threshold) or "visibility" (reported
+    # once seen in at least ``min_seen_rate`` of the views in which it should be visible -- from
+    # the render of the map when the pipeline gives one -- and removed when that rate falls below
+    # ``remove_seen_rate``; the score no longer decides). "visibility" does not depend on the
+    # detector's score scale (NanoDet's scores on real frames are 0.35-0.6).
+    confirmation: Literal["score", "visibility"] = "visibility"
+    # Views (processed frames in which the target should be visible, or was detected) over which
+    # the seen rate is averaged: a running mean over the first this-many views, then an
+    # exponential average with weight 1 / this (a target that moved away is removed in time).
+    # Long: NanoDet misses the TUM front monitor in 18 processed frames in a row while it is in
+    # plain view (a window of 12 removed it); a moved object is caught by free_space_margin_m.
+    seen_window: int = 50
+    # "visibility": a target is reported once its seen rate is >= this. Unitless, [0, 1].
+    min_seen_rate: float = 0.25
+    # "visibility": a target judged on at least ``min_views_to_remove`` views is removed when its
+    # seen rate falls below this. Unitless, [0, 1].
+    remove_seen_rate: float = 0.1
+    min_views_to_remove: int = 6
+    # "visibility": a target with surfels counts as visible in a view when at least this fraction
+    # of its labelled surfels appear in the render of the map at the view's pose (in the image and
+    # in front of everything else). Unitless, [0, 1].
+    min_rendered_fraction: float = 0.2
+    # Two targets are merged into one (the older id survives) when the 3D IoU (intersection over
+    # union of volumes) of their boxes is at least this and their classes are compatible
+    # (``association``). Physically separate objects do not overlap. IoU, not intersection over
+    # the smaller box: a surfel box swollen by a few wrongly labelled surfels contains its
+    # neighbours (synthetic multi scene: chairs round a table were merged, chair IoU 0.61 -> 0.42).
+    # Unitless, (0, 1]; > 1 disables.
+    merge_min_iou: float = 0.4
+    # A target is also merged into a compatible one when at least this fraction of its 3D box lies
+    # inside the other's and it has at most ``fragment_max_surfel_ratio`` of the other's surfels:
+    # a fragment (a few surfels of the monitor labelled by a second, smaller box) inside the object.
+    # Unitless, (0, 1]; > 1 disables.
+    fragment_min_contained: float = 0.8
+    fragment_max_surfel_ratio: float = 0.2
+    # objects.json lists a target only when at least this many surfels carry it: one or two
+    # labelled surfels are a labelling accident, not an object. Count.
+    min_object_surfels: int = 20
