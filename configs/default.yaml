@@ -512,3 +512,21 @@ output:
   save_map: true
   # Show a progress bar on the terminal.
   progress: true
+
+# Threads of the run: how many each library may use, and the reader / writer threads beside
+runtime:
+  # torch intra-op threads of the SLAM kernels; 0 = one per CPU core (os.cpu_count()).
+  torch_threads: 0
+  # OpenCV threads (the engine's filters and resizes, decoding, thumbnails); 0 = one per core. 1
+  # by default: the images are small, and reading and writing run on their own threads.
+  opencv_threads: 1
+  # onnxruntime intra-op threads of the detector; 0 = one per core when detection runs
+  # synchronously (it has the cores to itself) and 1 when it runs on the worker thread beside the
+  # SLAM loop.
+  onnx_threads: 0
+  # Frames decoded ahead of the SLAM loop by the reader thread (bounded queue: at most this many
+  # decoded frames wait in memory, about 2 MB each at 640x480); 0 = read on the loop's thread.
+  prefetch_frames: 4
+  # Processed frames whose thumbnail and segmentation PNGs wait for the writer thread (bounded:
+  # the loop blocks when the writer falls this far behind); 0 = write on the loop's thread.
+  write_queue: 8

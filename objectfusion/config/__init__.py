@@ -7,7 +7,7 @@
   comments (``python -m objectfusion.config.default_yaml > configs/default.yaml``).
 """
 
-from objectfusion.config.schema import OutputConfig, RunConfig, load_run_config, slam_config
+from objectfusion.config.schema import OutputConfig, RunConfig, RuntimeConfig, load_run_config, slam_config
 from objectfusion.config.yaml_io import ConfigError
 
-__all__ = ["ConfigError", "OutputConfig", "RunConfig", "load_run_config", "slam_config"]
+__all__ = ["ConfigError", "OutputConfig", "RunConfig", "RuntimeConfig", "load_run_config", "slam_config"]

@@ -31,6 +31,35 @@ class OutputConfig:
 
 
 @dataclass
+class RuntimeConfig:
+    """Threads of the run: how many each library may use, and the reader / writer threads beside
+    the SLAM loop. Set once when a run starts, so that the stages do not oversubscribe the cores
+    (torch, OpenCV and onnxruntime each default to one thread per core, and the reader, writer and
+    detection threads run at the same time)."""
+
+    # torch intra-op threads of the SLAM kernels; 0 = one per CPU core (os.cpu_count()).
+    torch_threads: int = 0
+    # OpenCV threads (the engine's filters and resizes, decoding, thumbnails); 0 = one per core.
+    # 1 by default: the images are small, and reading and writing run on their own threads.
+    opencv_threads: int = 1
+    # onnxruntime intra-op threads of the detector; 0 = one per core when detection runs
+    # synchronously (it has the cores to itself) and 1 when it runs on the worker thread beside
+    # the SLAM loop.
+    onnx_threads: int = 0
+    # Frames decoded ahead of the SLAM loop by the reader thread (bounded queue: at most this many
+    # decoded frames wait in memory, about 2 MB each at 640x480); 0 = read on the loop's thread.
+    prefetch_frames: int = 4
+    # Processed frames whose thumbnail and segmentation PNGs wait for the writer thread (bounded:
+    # the loop blocks when the writer falls this far behind); 0 = write on the loop's thread.
+    write_queue: int = 8
+
+    def __post_init__(self) -> None:
+        for name in ("torch_threads", "opencv_threads", "onnx_threads", "prefetch_frames", "write_queue"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"runtime.{name} must be >= 0, got {getattr(self, name)}")
+
+
+@dataclass
 class RunConfig:
     """Everything ``objectfusion run`` needs, one section per stage."""
 
@@ -42,6 +71,7 @@ class RunConfig:
     segmentation: SegmentationConfig = field(default_factory=SegmentationConfig)
     grabcut: GrabCutConfig = field(default_factory=GrabCutConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
 
 
 def load_run_config(files: list[str | Path] = (), overrides: list[str] = ()) -> RunConfig:

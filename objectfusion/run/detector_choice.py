@@ -10,8 +10,9 @@ from objectfusion.config import RunConfig
 from objectfusion.datasets import Dataset, DatasetError
 
 
-def build_detector(config: RunConfig, dataset: Dataset):
-    """The configured detector, or None for ``none`` (geometry only)."""
+def build_detector(config: RunConfig, dataset: Dataset, onnx_threads: int | None = None):
+    """The configured detector, or None for ``none`` (geometry only). ``onnx_threads``: intra-op
+    threads of an onnxruntime detector (None = onnxruntime's default, one per core)."""
     d = config.detection
     name = d.detector
     if name in ("none", ""):
@@ -32,6 +33,8 @@ def build_detector(config: RunConfig, dataset: Dataset):
             options["nms_iou"] = d.nms_iou
         if d.model_path:
             options["model_path"] = d.model_path
+        if onnx_threads:
+            options["threads"] = int(onnx_threads)
     elif name == "torchvision" and d.model_path:
         options["weights_path"] = d.model_path
     return detection.create(name, **options)

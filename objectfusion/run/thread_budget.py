@@ -1,0 +1,44 @@
+"""How many threads torch, OpenCV and onnxruntime may use in a run (``runtime`` config section).
+
+Set once when a run starts. Each library defaults to one thread per core, and a run has up to four
+threads of its own busy at once (SLAM loop, frame reader, image writer, detection worker); on a
+2-core machine the defaults would put ~8 runnable threads on 2 cores, and torch's OpenMP pool,
+whose threads wait for each other at the end of every kernel, is slowed most by such contention.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import cv2
+import torch
+
+from objectfusion.config.schema import RuntimeConfig
+
+
+@dataclass
+class ThreadBudget:
+    """Threads per library chosen for a run (recorded in summary.json)."""
+
+    torch: int
+    opencv: int
+    onnx: int
+    omp_wait_policy: str
+
+    def to_dict(self) -> dict:
+        return {"torch": self.torch, "opencv": self.opencv, "onnx": self.onnx, "omp_wait_policy": self.omp_wait_policy}
+
+
+def apply_thread_budget(runtime: RuntimeConfig, asynchronous_detection: bool) -> ThreadBudget:
+    """Set torch's and OpenCV's thread counts from ``runtime`` (0 = one per core) and return them
+    with the onnxruntime intra-op threads the detector should be built with (0 = one per core when
+    detection runs synchronously, 1 on the worker beside the SLAM loop)."""
+    cores = os.cpu_count() or 1
+    n_torch = runtime.torch_threads or cores
+    n_cv = runtime.opencv_threads or cores
+    n_onnx = runtime.onnx_threads or (1 if asynchronous_detection else cores)
+    if torch.get_num_threads() != n_torch:
+        torch.set_num_threads(n_torch)
+    cv2.setNumThreads(n_cv)
+    return ThreadBudget(n_torch, n_cv, n_onnx, os.environ.get("OMP_WAIT_POLICY", "(OpenMP default)"))
