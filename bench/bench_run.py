@@ -37,6 +37,11 @@ import tempfile
 import time
 from pathlib import Path
 
+# Every method under the same OpenMP wait policy (children and the CLI subprocess inherit it):
+# the one ``import objectfusion`` sets for runs (see objectfusion/__init__.py), so the ratios
+# compare the run plumbing, not two wait policies.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_TUM = REPO.parent / "shared" / "data" / "tum_fr1_xyz_250"
 

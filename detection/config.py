@@ -55,10 +55,28 @@ class DetectionConfig:
 
     # detector name for detection.create: nanodet | ssd | torchvision | replay:FILE | simulated
     detector: str = "nanodet"
-    # run the detector on every n-th frame (frame_index % every_n == 0); 1 = every frame
+    # run the detector on every n-th frame (frame_index % every_n == 0); 1 = every frame. With
+    # selection "keyframe" this is the cap: at least every_n frames between two processed frames.
     every_n: int = 4
-    # run the detector on a worker thread (the SLAM loop never waits; busy -> frame skipped)
-    asynchronous: bool = False
+    # which frames go through detection, target fusion and labelling: "every_n" (frame_index %
+    # every_n == 0, the paper) or "keyframe" (EnvSLAM: a frame whose view changed enough since the
+    # last processed frame, by the keyframe_* criteria below, at most one every every_n frames)
+    selection: str = "keyframe"
+    # keyframe: camera translation (m) since the last processed frame that makes a keyframe
+    keyframe_translation_m: float = 0.02
+    # keyframe: camera rotation (degrees) since the last processed frame that makes a keyframe
+    keyframe_rotation_deg: float = 2.0
+    # keyframe: a frame whose depth points fall inside the last processed frame's view (fraction,
+    # 0..1) less than this is a keyframe
+    keyframe_overlap: float = 0.9
+    # keyframe: a frame this many frames after the last processed one is a keyframe even if the
+    # camera stood still (new evidence for the targets' scores); 0 = never
+    keyframe_max_gap: int = 15
+    # run the semantic stage (detection and target-map update) on a worker thread, so the SLAM
+    # loop never waits for the network; a keyframe arriving while the worker is busy is not
+    # queued and the next frame is considered instead. false = inline, reproducible: what
+    # evaluations comparing numbers use
+    asynchronous: bool = True
     # minimum detection score kept, 0..1 (None = the detector's own default)
     score_threshold: Optional[float] = None
     # IoU above which same-class boxes are suppressed by NMS, 0..1 (None = detector default)

@@ -1,8 +1,10 @@
 """The ObjectFusion pipeline (the paper's Fig. 2), one frame at a time.
 
-Per frame: SLAM step (track + fuse). On scheduled frames the detector runs (inline or on a worker
-thread); each finished detection batch is fused with the target maps using the pose and depth of
-the frame it was computed on (Algorithms 1-2), and the fused boxes label the surfels of the map
+Per frame: SLAM step (track + fuse). Frames selected by :mod:`objectfusion.keyframe_selection`
+(keyframes, or every n-th frame) go to the semantic stage (:mod:`objectfusion.semantic_worker`):
+the detector runs and its boxes are fused with the target maps using the pose and depth of the
+frame it was computed on (Algorithms 1-2), inline or on a worker thread. Each finished result is
+applied on the loop's thread at a frame boundary: the fused boxes label the surfels of the map
 (Algorithms 3-4, eq. 16-18). The labelled map is reprojected into that frame to give its class
 and instance masks, by the paper's two strategies: "global" (the whole map) and "active" (the
 active area only).
@@ -20,7 +22,7 @@ from typing import Optional
 
 import numpy as np
 
-from detection.scheduling import DetectionBatch, DetectionScheduler
+from detection.scheduling import DetectionScheduler
 from detection.types import Detection
 from detection.vocabulary import class_name
 from surfels.camera import Intrinsics, RGBDFrame
@@ -32,6 +34,8 @@ from objectfusion.image_scale import scale_boxes, upsample_nearest
 from objectfusion.labelling.labeller import SemanticLabeller, map_target_geometries
 from objectfusion.labelling.map_channels import ensure_label_channels, label_state, surfel_positions
 from objectfusion.labelling.segmentation import segment_render
+from objectfusion.keyframe_selection import FrameSelector
+from objectfusion.semantic_worker import SemanticJob, SemanticResult, SemanticWorker
 from objectfusion.targets.boxes import Box
 from objectfusion.targets.target_map import GlobalTargetMap
 
@@ -52,14 +56,7 @@ class ProcessedFrame:
     fused: list[Box]
     class_masks: dict[str, np.ndarray] = field(default_factory=dict)
     instance_masks: dict[str, np.ndarray] = field(default_factory=dict)
-
-
-@dataclass
-class _Pending:
-    depth: np.ndarray
-    pose: np.ndarray
-    timestamp: float
-    source_index: int
+    color: Optional[np.ndarray] = None  # the frame's HxWx3 RGB image (for thumbnails)
 
 
 class _TimestampIdentity:
@@ -88,16 +85,20 @@ class ObjectFusionPipeline:
         self.intrinsics = intrinsics
         self.slam = SurfelSLAM(slam_config(config), intrinsics)
         self.scheduler: Optional[DetectionScheduler] = None
+        self.targets = GlobalTargetMap(config.targets)
+        self.selector: Optional[FrameSelector] = None
+        self.worker: Optional[SemanticWorker] = None
         if detector is not None:
             d = config.detection
+            # Selection and threading are the semantic worker's; the scheduler filters and tags.
             self.scheduler = DetectionScheduler(_TimestampIdentity(detector) if by_timestamp else detector,
-                                                every_n=d.every_n, asynchronous=d.asynchronous, allow=d.allow, deny=d.deny)
-        self.targets = GlobalTargetMap(config.targets)
+                                                every_n=1, asynchronous=False, allow=d.allow, deny=d.deny)
+            self.selector = FrameSelector(d, intrinsics)
+            self.worker = SemanticWorker(self.scheduler, self.targets, intrinsics, d.asynchronous)
         self.labeller = SemanticLabeller(config.labelling)
         self.strategies = segmentation_strategies
         self.timings: dict[str, list[float]] = defaultdict(list)
         self.tracking_failures: list[tuple[int, str]] = []
-        self._pending: dict[int, _Pending] = {}
         self._target_scores: dict[int, float] = {}
         if detector is not None:
             ensure_label_channels(self.slam.map, config.labelling.top_k)
@@ -114,36 +115,41 @@ class ObjectFusionPipeline:
                 self.timings[f"slam.{key[3:]}_ms"].append(float(value))
         if not result.tracking_ok:
             self.tracking_failures.append((frame.index, result.reason))
-        if self.scheduler is None:
+        if self.worker is None:
             return result, []
+        # Results that finished since the last frame are applied first, at this frame boundary,
+        # so the target map is the worker's only while a job is in flight.
+        done = [self._fuse(r) for r in self.worker.poll()]
         # Detections only for frames with a trusted pose: their boxes are anchored through it.
-        if result.tracking_ok and self.scheduler.is_selected(frame.index):
-            self._pending[frame.index] = _Pending(frame.depth, result.pose.copy(), frame.timestamp,
-                                                  int(frame.extras.get("source_index", frame.index)))
+        if result.tracking_ok and not self.worker.busy and self.selector.is_due(frame.index, result.pose, frame.depth):
             t1 = time.perf_counter()
-            ran = self.scheduler.submit(frame.index, frame.timestamp, frame.color)
+            job = SemanticJob(frame.index, float(frame.timestamp), int(frame.extras.get("source_index", frame.index)),
+                              frame.color, frame.depth, result.pose.copy())
+            if self.worker.submit(job):
+                self.selector.accept(frame.index, result.pose)
             self.timings["detect_submit_ms"].append((time.perf_counter() - t1) * 1e3)
-            if not ran:
-                self._pending.pop(frame.index, None)
-        return result, [self._fuse(batch) for batch in self.scheduler.poll()]
+            if not self.worker.asynchronous:
+                done += [self._fuse(r) for r in self.worker.poll()]
+        return result, done
 
     def finish(self) -> list[ProcessedFrame]:
-        """Wait for the detection in flight and process it; stop the worker."""
-        if self.scheduler is None:
+        """Wait for the semantic job in flight and apply it; stop the worker."""
+        if self.worker is None:
             return []
-        done = [self._fuse(b) for b in self.scheduler.drain()]
-        self.scheduler.close()
+        done = [self._fuse(r) for r in self.worker.drain()]
+        self.worker.close()
         return done
 
     # ------------------------------------------------------------------------------------------
 
-    def _fuse(self, batch: DetectionBatch) -> ProcessedFrame:
-        pending = self._pending.pop(batch.frame_index)
-        self.timings["detector_ms"].append(batch.ms)
-        t0 = time.perf_counter()
-        fused = self.targets.update(batch.detections, pending.depth, pending.pose, self.intrinsics, batch.frame_index)
+    def _fuse(self, res: SemanticResult) -> ProcessedFrame:
+        """Apply a semantic result on the loop's thread: label the map through a render at the
+        result's frame pose, update the targets' geometry, and segment that frame."""
+        pending = res.job
+        fused = res.fused
+        self.timings["detector_ms"].append(res.detector_ms)
+        self.timings["targets_ms"].append(res.targets_ms)
         t1 = time.perf_counter()
-        self.timings["targets_ms"].append((t1 - t0) * 1e3)
         for b in fused:
             self._target_scores[b.target_id] = b.score
         # Label through a render of the whole map at the detection frame's pose (Algorithm 3), at
@@ -162,7 +168,8 @@ class ObjectFusionPipeline:
                 self.targets.set_geometry(g.target_id, g.center_w, g.extent, g.n_surfels)
         t2 = time.perf_counter()
         self.timings["labelling_ms"].append((t2 - t1) * 1e3)
-        out = ProcessedFrame(batch.frame_index, pending.timestamp, pending.source_index, list(batch.detections), fused)
+        out = ProcessedFrame(pending.index, pending.timestamp, pending.source_index, list(res.raw), fused,
+                             color=pending.color)
         for strategy in self.strategies:
             if strategy == "global":
                 index = render.index

@@ -32,7 +32,7 @@ def check_types(cls):
 def test_config_field_types_are_plain():
     check_types(DetectionConfig)
     cfg = DetectionConfig()
-    assert (cfg.detector, cfg.every_n, cfg.asynchronous) == ("nanodet", 4, False)
+    assert (cfg.detector, cfg.every_n, cfg.asynchronous, cfg.selection) == ("nanodet", 4, True, "keyframe")
     assert isinstance(cfg.simulated, SimulatedNoiseConfig)
 
 

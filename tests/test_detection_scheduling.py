@@ -135,7 +135,7 @@ def test_plain_user_detector_without_frame_arguments():
 
 def test_scheduler_from_config_with_replay(tmp_path):
     path = write_jsonl(tmp_path / "d.jsonl", [(i, [Detection(i, 0, 5, 5, "cup", 41, 0.9)]) for i in range(0, 12, 3)])
-    cfg = DetectionConfig(detector=f"replay:{path}", every_n=3, deny=["tv"])
+    cfg = DetectionConfig(detector=f"replay:{path}", every_n=3, deny=["tv"], asynchronous=False)
     sched = create_scheduler(cfg)
     for i in range(12):
         sched.submit(i, i / 30, frame(i))

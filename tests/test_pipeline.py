@@ -30,7 +30,9 @@ def scene(tmp_path_factory):
 @pytest.fixture(scope="module")
 def run_dir(scene, tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
+    # Inline, every 4th frame: the reproducible mode whose processed frames this module counts.
     cfg = load_run_config(overrides=["detection.detector=simulated", "slam.pose_source=ground_truth",
+                                     "detection.asynchronous=false", "detection.selection=every_n",
                                      "output.progress=false"])
     run(str(scene), out, cfg)
     return out

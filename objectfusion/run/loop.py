@@ -9,7 +9,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Optional
 
-import numpy as np
 from tqdm import tqdm
 
 from surfels.map_io import save_map
@@ -55,7 +54,6 @@ def run(dataset_spec: str, out_dir: str | Path, config: RunConfig,
     subset = config.dataset.start != 0 or config.dataset.stride != 1
     pipe = ObjectFusionPipeline(config, dataset.intrinsics, detector, by_timestamp=subset)
     seg = FrameImageWriter(out, pipe.strategies) if detector is not None else None
-    colors: dict[int, np.ndarray] = {}
     t_start = time.perf_counter()
     n = 0
     reader = FramePrefetcher(dataset, config.runtime.prefetch_frames)
@@ -65,12 +63,10 @@ def run(dataset_spec: str, out_dir: str | Path, config: RunConfig,
             for p in processed:
                 det_log.write({"frame": p.index, "source_index": p.source_index, "timestamp": p.timestamp,
                                "raw": [d.to_dict() for d in p.raw], "fused": [b.to_dict() for b in p.fused]})
-                writer.submit(p, colors.pop(p.index, None))
+                writer.submit(p, p.color)
 
         for frame in tqdm(reader, total=len(dataset), disable=not config.output.progress, desc="objectfusion",
                           unit="frame"):
-            if detector is not None and pipe.scheduler.is_selected(frame.index):
-                colors[frame.index] = frame.color
             result, processed = pipe.step(frame)
             emit(processed)
             if on_frame is not None:

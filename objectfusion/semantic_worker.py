@@ -1,0 +1,156 @@
+"""The semantic stage's detection and target-map update for one selected frame at a time, inline
+or on a worker thread (EnvSLAM: tracking never waits for the network).
+
+A job is a snapshot of what the two steps need, taken when the frame is selected: its colour image,
+depth, pose and identity. The worker runs the detector (through a synchronous
+:class:`~detection.scheduling.DetectionScheduler`, for the class filter and frame tagging) and
+fuses the boxes into the :class:`~objectfusion.targets.target_map.GlobalTargetMap` with that
+frame's depth and pose (Algorithms 1-2). The labelling of the surfel map (Algorithms 3-4) and the
+segmentation masks are *not* done here: they read and write per-surfel channels of the map that
+the SLAM loop grows and compacts every frame, so they run on the loop's thread when the result is
+applied, at a frame boundary, against the map as it is then, rendered at the snapshot's pose.
+
+Ownership of the target map: while a job is in flight only the worker touches it; the pipeline
+reads it (geometry updates, objects) only after :meth:`poll` / :meth:`drain` returned the job's
+result and before it submits the next one, and at most one job is in flight, so the two threads
+never use it at the same time.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from detection.scheduling import DetectionScheduler
+from detection.types import Detection
+from surfels.camera import Intrinsics
+
+from objectfusion.targets.boxes import Box
+from objectfusion.targets.target_map import GlobalTargetMap
+
+
+@dataclass
+class SemanticJob:
+    """What the semantic stage needs of a selected frame: its identity, colour (HxWx3 uint8 RGB),
+    depth (HxW float32 metres) and pose (4x4 T_wc, metres)."""
+
+    index: int
+    timestamp: float
+    source_index: int
+    color: np.ndarray
+    depth: np.ndarray
+    pose: np.ndarray
+
+
+@dataclass
+class SemanticResult:
+    """A job's detections (class-filtered) and fused boxes with target ids; detector / target-map
+    milliseconds."""
+
+    job: SemanticJob
+    raw: list[Detection]
+    fused: list[Box]
+    detector_ms: float
+    targets_ms: float
+
+
+class SemanticWorker:
+    """Detection + target-map update, inline (``asynchronous=False``: :meth:`submit` returns after
+    the job ran) or on one worker thread (at most one job in flight; :meth:`submit` refuses a job
+    while busy). Errors on the worker are re-raised by the next :meth:`poll` / :meth:`drain`."""
+
+    def __init__(self, scheduler: DetectionScheduler, targets: GlobalTargetMap, intrinsics: Intrinsics,
+                 asynchronous: bool) -> None:
+        if scheduler.asynchronous or scheduler.every_n != 1:
+            raise ValueError("SemanticWorker needs a synchronous DetectionScheduler with every_n=1 "
+                             "(frame selection and threading are the worker's)")
+        self.scheduler = scheduler
+        self.targets = targets
+        self.intrinsics = intrinsics
+        self.asynchronous = bool(asynchronous)
+        self.submitted = self.dropped_busy = 0
+        self._results: list[SemanticResult] = []
+        self._error: Optional[BaseException] = None
+        self._lock = threading.Lock()
+        self._idle = threading.Event()
+        self._idle.set()
+        self._wake = threading.Event()
+        self._job: Optional[SemanticJob] = None
+        self._closed = False
+        self._thread: Optional[threading.Thread] = None
+        if self.asynchronous:
+            self._thread = threading.Thread(target=self._work, name="semantic-worker", daemon=True)
+            self._thread.start()
+
+    @property
+    def busy(self) -> bool:
+        return not self._idle.is_set()
+
+    def _run(self, job: SemanticJob) -> SemanticResult:
+        self.scheduler.submit(job.index, job.timestamp, job.color)
+        (batch,) = self.scheduler.poll()
+        t0 = time.perf_counter()
+        fused = self.targets.update(batch.detections, job.depth, job.pose, self.intrinsics, job.index)
+        return SemanticResult(job, list(batch.detections), fused, batch.ms, (time.perf_counter() - t0) * 1e3)
+
+    def submit(self, job: SemanticJob) -> bool:
+        """Run ``job`` (now, or on the worker); False when the worker is busy (job dropped)."""
+        if self._closed:
+            raise RuntimeError("SemanticWorker.submit after close()")
+        if not self.asynchronous:
+            self._results.append(self._run(job))
+            self.submitted += 1
+            return True
+        if not self._idle.is_set():
+            self.dropped_busy += 1
+            return False
+        self._idle.clear()
+        self._job = job
+        self.submitted += 1
+        self._wake.set()
+        return True
+
+    def _work(self) -> None:
+        while True:
+            self._wake.wait()
+            self._wake.clear()
+            job, self._job = self._job, None
+            if job is not None:
+                try:
+                    result = self._run(job)
+                    with self._lock:
+                        self._results.append(result)
+                except BaseException as err:  # handed to the loop by poll()/drain()
+                    with self._lock:
+                        self._error = err
+                finally:
+                    self._idle.set()
+            if self._closed:
+                return
+
+    def poll(self) -> list[SemanticResult]:
+        """Finished results (oldest first); never blocks."""
+        with self._lock:
+            out, self._results = self._results, []
+            error, self._error = self._error, None
+        if error is not None:
+            raise RuntimeError("the semantic stage failed on the worker thread") from error
+        return out
+
+    def drain(self) -> list[SemanticResult]:
+        """Wait for the job in flight, then return every finished result."""
+        self._idle.wait()
+        return self.poll()
+
+    def close(self) -> None:
+        """Stop the worker (after the job in flight)."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._thread is not None:
+            self._wake.set()
+            self._thread.join()
