@@ -182,11 +182,17 @@ class MeasurementBuilder:
         d_raw = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32)).to(self.device)
         has_depth = (d_raw >= cfg.depth_min) & (d_raw <= cfg.depth_max)
         d_raw = torch.where(has_depth, d_raw, torch.zeros_like(d_raw))
-        if cfg.bilateral_filter:
-            d_np = d_raw.cpu().numpy()
+        if cfg.bilateral_filter and self.device.type == "cpu":
+            d_f = torch.from_numpy(bilateral_filter_depth(d_raw.numpy(), cfg.bilateral_diameter, cfg.bilateral_sigma_depth,
+                                                          cfg.bilateral_sigma_space))
+        elif cfg.bilateral_filter:
+            # On a GPU: filter the frame on the host, where it arrives, and upload the result beside
+            # the raw depth, instead of copying the uploaded depth back (one host round trip less).
+            host = np.ascontiguousarray(depth, dtype=np.float32)
+            host = np.where((host >= cfg.depth_min) & (host <= cfg.depth_max), host, np.float32(0))
             d_f = torch.from_numpy(
-                bilateral_filter_depth(d_np, cfg.bilateral_diameter, cfg.bilateral_sigma_depth, cfg.bilateral_sigma_space)
-            ).to(self.device)
+                bilateral_filter_depth(host, cfg.bilateral_diameter, cfg.bilateral_sigma_depth, cfg.bilateral_sigma_space)
+            ).to(self.device, non_blocking=True)
         else:
             d_f = d_raw
         vertex = self.vertex_map(d_raw)

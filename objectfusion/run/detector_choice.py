@@ -35,6 +35,7 @@ def build_detector(config: RunConfig, dataset: Dataset, onnx_threads: int | None
             options["model_path"] = d.model_path
         if onnx_threads:
             options["threads"] = int(onnx_threads)
+        options["device"] = d.device  # onnxruntime provider: auto | cpu | cuda
     elif name == "torchvision" and d.model_path:
         options["weights_path"] = d.model_path
     return detection.create(name, **options)
