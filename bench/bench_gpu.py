@@ -29,6 +29,8 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+# This checkout's packages, not an installed copy's (the venv may hold another worktree's).
+sys.path.insert(0, str(REPO))
 DEFAULT_TUM = REPO.parent / "shared" / "data" / "tum_fr1_xyz_250"
 
 FULLRES_GPU = ["slam.device=cuda", "slam.fusion.max_fuse_width=0",

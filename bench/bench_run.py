@@ -43,6 +43,8 @@ from pathlib import Path
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 REPO = Path(__file__).resolve().parents[1]
+# This checkout's packages, not an installed copy's (the venv may hold another worktree's).
+sys.path.insert(0, str(REPO))
 DEFAULT_TUM = REPO.parent / "shared" / "data" / "tum_fr1_xyz_250"
 
 RATIOS = (  # (name, numerator, denominator, target)

@@ -21,8 +21,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import tempfile
 from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+# This checkout's packages, not an installed copy's (the venv may hold another worktree's).
+sys.path.insert(0, str(REPO))
 
 MODES = {
     "sync_every_n": ["detection.asynchronous=false", "detection.selection=every_n"],
