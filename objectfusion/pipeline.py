@@ -118,10 +118,13 @@ class ObjectFusionPipeline:
         if self.worker is None:
             return result, []
         # Results that finished since the last frame are applied first, at this frame boundary,
-        # so the target map is the worker's only while a job is in flight.
+        # so the target map is the worker's only while a job is in flight. Idle is read before
+        # polling: the worker stores its result before it turns idle, so an idle worker's result is
+        # in this poll, and a new job never starts while an earlier one is still to be applied.
+        idle = not self.worker.busy
         done = [self._fuse(r) for r in self.worker.poll()]
         # Detections only for frames with a trusted pose: their boxes are anchored through it.
-        if result.tracking_ok and not self.worker.busy and self.selector.is_due(frame.index, result.pose, frame.depth):
+        if result.tracking_ok and idle and self.selector.is_due(frame.index, result.pose, frame.depth):
             t1 = time.perf_counter()
             job = SemanticJob(frame.index, float(frame.timestamp), int(frame.extras.get("source_index", frame.index)),
                               frame.color, frame.depth, result.pose.copy())

@@ -95,3 +95,38 @@ def test_asynchronous_semantic_stage_finds_the_same_objects(scene, tmp_path):
     assert {"tv", "dining table"} <= sync
     assert asyn == sync
     assert s_async["processed_frames"] >= 2 and s_sync["processed_frames"] >= 2
+
+
+def test_semantic_worker_runs_one_job_at_a_time_and_surfaces_errors():
+    import threading
+
+    from detection.scheduling import DetectionScheduler
+    from objectfusion.semantic_worker import SemanticJob, SemanticWorker
+    from objectfusion.targets.config import TargetMapConfig
+    from objectfusion.targets.target_map import GlobalTargetMap
+
+    release = threading.Event()
+
+    class Gated:
+        name = "gated"
+
+        def detect(self, rgb):
+            release.wait(5)
+            if rgb[0, 0, 0] == 99:
+                raise RuntimeError("model exploded")
+            return []
+
+    def job(i, value=0):
+        return SemanticJob(i, 0.1 * i, i, np.full((48, 64, 3), value, np.uint8), DEPTH, np.eye(4))
+
+    worker = SemanticWorker(DetectionScheduler(Gated(), every_n=1), GlobalTargetMap(TargetMapConfig()), K, True)
+    assert worker.submit(job(0)) and worker.busy
+    assert not worker.submit(job(1)) and worker.dropped_busy == 1  # busy: dropped, not queued
+    assert worker.poll() == []
+    release.set()
+    (res,) = worker.drain()
+    assert res.job.index == 0 and res.raw == [] and res.fused == []
+    assert worker.submit(job(2, 99))
+    with pytest.raises(RuntimeError, match="semantic stage failed"):
+        worker.drain()
+    worker.close()
