@@ -297,10 +297,28 @@ slam:
 detection:
   # detector name for detection.create: nanodet | ssd | torchvision | replay:FILE | simulated
   detector: nanodet
-  # run the detector on every n-th frame (frame_index % every_n == 0); 1 = every frame
+  # run the detector on every n-th frame (frame_index % every_n == 0); 1 = every frame. With
+  # selection "keyframe" this is the cap: at least every_n frames between two processed frames.
   every_n: 4
-  # run the detector on a worker thread (the SLAM loop never waits; busy -> frame skipped)
-  asynchronous: false
+  # which frames go through detection, target fusion and labelling: "every_n" (frame_index %
+  # every_n == 0, the paper) or "keyframe" (EnvSLAM: a frame whose view changed enough since the
+  # last processed frame, by the keyframe_* criteria below, at most one every every_n frames)
+  selection: keyframe
+  # keyframe: camera translation (m) since the last processed frame that makes a keyframe
+  keyframe_translation_m: 0.02
+  # keyframe: camera rotation (degrees) since the last processed frame that makes a keyframe
+  keyframe_rotation_deg: 2.0
+  # keyframe: a frame whose depth points fall inside the last processed frame's view (fraction,
+  # 0..1) less than this is a keyframe
+  keyframe_overlap: 0.9
+  # keyframe: a frame this many frames after the last processed one is a keyframe even if the
+  # camera stood still (new evidence for the targets' scores); 0 = never
+  keyframe_max_gap: 15
+  # run the semantic stage (detection and target-map update) on a worker thread, so the SLAM loop
+  # never waits for the network; a keyframe arriving while the worker is busy is not queued and
+  # the next frame is considered instead. false = inline, reproducible: what evaluations comparing
+  # numbers use
+  asynchronous: true
   # minimum detection score kept, 0..1 (None = the detector's own default)
   score_threshold: null
   # IoU above which same-class boxes are suppressed by NMS, 0..1 (None = detector default)
@@ -705,3 +723,21 @@ batch:
   gpus_per_recording: 0.0
   # --ray auto: the local Ray instance's CPU count; null = all cores of this machine.
   ray_num_cpus: null
+
+# Threads of the run: how many each library may use, and the reader / writer threads beside
+runtime:
+  # torch intra-op threads of the SLAM kernels; 0 = one per CPU core (os.cpu_count()).
+  torch_threads: 0
+  # OpenCV threads (the engine's filters and resizes, decoding, thumbnails); 0 = one per core. 1
+  # by default: the images are small, and reading and writing run on their own threads.
+  opencv_threads: 1
+  # onnxruntime intra-op threads of the detector; 0 = one per core when detection runs
+  # synchronously (it has the cores to itself) and 1 when it runs on the worker thread beside the
+  # SLAM loop.
+  onnx_threads: 0
+  # Frames decoded ahead of the SLAM loop by the reader thread (bounded queue: at most this many
+  # decoded frames wait in memory, about 2 MB each at 640x480); 0 = read on the loop's thread.
+  prefetch_frames: 4
+  # Processed frames whose thumbnail and segmentation PNGs wait for the writer thread (bounded:
+  # the loop blocks when the writer falls this far behind); 0 = write on the loop's thread.
+  write_queue: 8

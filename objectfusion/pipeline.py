@@ -1,8 +1,10 @@
 """The ObjectFusion pipeline (the paper's Fig. 2), one frame at a time.
 
-Per frame: SLAM step (track + fuse). On scheduled frames the detector runs (inline or on a worker
-thread); each finished detection batch is fused with the target maps using the pose and depth of
-the frame it was computed on (Algorithms 1-2), and the fused boxes label the surfels of the map
+Per frame: SLAM step (track + fuse). Frames selected by :mod:`objectfusion.keyframe_selection`
+(keyframes, or every n-th frame) go to the semantic stage (:mod:`objectfusion.semantic_worker`):
+the detector runs and its boxes are fused with the target maps using the pose and depth of the
+frame it was computed on (Algorithms 1-2), inline or on a worker thread. Each finished result is
+applied on the loop's thread at a frame boundary: the fused boxes label the surfels of the map
 (Algorithms 3-4, eq. 16-18). The labelled map is reprojected into that frame to give its class
 and instance masks, by the paper's two strategies: "global" (the whole map) and "active" (the
 active area only).
@@ -20,7 +22,7 @@ from typing import Optional
 
 import numpy as np
 
-from detection.scheduling import DetectionBatch, DetectionScheduler
+from detection.scheduling import DetectionScheduler
 from detection.types import Detection
 from detection.vocabulary import class_name
 from surfels.camera import Intrinsics, RGBDFrame
@@ -35,6 +37,8 @@ from objectfusion.labelling.labeller import SemanticLabeller, map_target_geometr
 from objectfusion.labelling.map_channels import ensure_label_channels, label_state, surfel_positions
 from objectfusion.labelling.visibility import relabel_instances, rendered_target_fractions
 from objectfusion.labelling.segmentation import segment_render
+from objectfusion.keyframe_selection import FrameSelector
+from objectfusion.semantic_worker import SemanticJob, SemanticResult, SemanticWorker
 from objectfusion.targets.boxes import Box
 from objectfusion.targets.target_map import GlobalTargetMap
 
@@ -58,14 +62,7 @@ class ProcessedFrame:
     instance_masks: dict[str, np.ndarray] = field(default_factory=dict)
     # dynamic-class targets of this frame (objectfusion.dynamic.paths.DynamicTracks.update records)
     dynamic: list[dict] = field(default_factory=list)
-
-
-@dataclass
-class _Pending:
-    depth: np.ndarray
-    pose: np.ndarray
-    timestamp: float
-    source_index: int
+    color: Optional[np.ndarray] = None  # the frame's HxWx3 RGB image (for thumbnails)
 
 
 class _TimestampIdentity:
@@ -94,11 +91,16 @@ class ObjectFusionPipeline:
         self.intrinsics = intrinsics
         self.slam = SurfelSLAM(slam_config(config), intrinsics)
         self.scheduler: Optional[DetectionScheduler] = None
+        self.targets = GlobalTargetMap(config.targets)
+        self.selector: Optional[FrameSelector] = None
+        self.worker: Optional[SemanticWorker] = None
         if detector is not None:
             d = config.detection
+            # Selection and threading are the semantic worker's; the scheduler filters and tags.
             self.scheduler = DetectionScheduler(_TimestampIdentity(detector) if by_timestamp else detector,
-                                                every_n=d.every_n, asynchronous=d.asynchronous, allow=d.allow, deny=d.deny)
-        self.targets = GlobalTargetMap(config.targets)
+                                                every_n=1, asynchronous=False, allow=d.allow, deny=d.deny)
+            self.selector = FrameSelector(d, intrinsics)
+            self.worker = SemanticWorker(self.scheduler, self.targets, intrinsics, d.asynchronous)
         self.labeller = SemanticLabeller(config.labelling)
         # Pixels of detected people, pets, ... are left out of tracking and fusion (issue 12).
         self.class_prior = ClassPriorMasker(config.dynamic)
@@ -106,7 +108,6 @@ class ObjectFusionPipeline:
         self.strategies = segmentation_strategies
         self.timings: dict[str, list[float]] = defaultdict(list)
         self.tracking_failures: list[tuple[int, str]] = []
-        self._pending: dict[int, _Pending] = {}
         self._target_scores: dict[int, float] = {}
         if detector is not None:
             ensure_label_channels(self.slam.map, config.labelling.top_k)
@@ -129,55 +130,68 @@ class ObjectFusionPipeline:
         self.timings["dynamic_ms"].append(prior_ms + float(result.stats.get("ms_dynamic", 0.0)))
         if not result.tracking_ok:
             self.tracking_failures.append((frame.index, result.reason))
-        if self.scheduler is None:
+        if self.worker is None:
             return result, []
+        # Results that finished since the last frame are applied first, at this frame boundary,
+        # so the target map is the worker's only while a job is in flight. Idle is read before
+        # polling: the worker stores its result before it turns idle, so an idle worker's result is
+        # in this poll, and a new job never starts while an earlier one is still to be applied.
+        idle = not self.worker.busy
+        done = [self._fuse(r) for r in self.worker.poll()]
         # Detections only for frames with a trusted pose: their boxes are anchored through it.
-        if result.tracking_ok and self.scheduler.is_selected(frame.index):
-            self._pending[frame.index] = _Pending(frame.depth, result.pose.copy(), frame.timestamp,
-                                                  int(frame.extras.get("source_index", frame.index)))
+        if result.tracking_ok and idle and self.selector.is_due(frame.index, result.pose, frame.depth):
             t1 = time.perf_counter()
-            ran = self.scheduler.submit(frame.index, frame.timestamp, frame.color)
+            job = SemanticJob(frame.index, float(frame.timestamp), int(frame.extras.get("source_index", frame.index)),
+                              frame.color, frame.depth, result.pose.copy(), self._visible_fractions(result.pose))
+            if self.worker.submit(job):
+                self.selector.accept(frame.index, result.pose)
             self.timings["detect_submit_ms"].append((time.perf_counter() - t1) * 1e3)
-            if not ran:
-                self._pending.pop(frame.index, None)
-        return result, [self._fuse(batch) for batch in self.scheduler.poll()]
+            if not self.worker.asynchronous:
+                done += [self._fuse(r) for r in self.worker.poll()]
+        return result, done
 
     def finish(self) -> list[ProcessedFrame]:
-        """Wait for the detection in flight and process it; stop the worker."""
-        if self.scheduler is None:
+        """Wait for the semantic job in flight and apply it; stop the worker."""
+        if self.worker is None:
             return []
-        done = [self._fuse(b) for b in self.scheduler.drain()]
-        self.scheduler.close()
+        done = [self._fuse(r) for r in self.worker.drain()]
+        self.worker.close()
         return done
 
     # ------------------------------------------------------------------------------------------
 
-    def _fuse(self, batch: DetectionBatch) -> ProcessedFrame:
-        pending = self._pending.pop(batch.frame_index)
-        self.timings["detector_ms"].append(batch.ms)
-        # A render of the whole map at the detection frame's pose, at the map's own resolution (the
-        # fusion resolution: one surfel per pixel there, so the render has no holes and costs 4x
-        # less than at 640x480 when fusion halves the frames): it tells the target map which
-        # targets should be visible, and the labeller which surfels each box sees (Algorithm 3).
+    def _visible_fractions(self, pose: np.ndarray) -> dict:
+        """Per target, the fraction of its labelled surfels that are front-most in a render of the
+        map at ``pose`` (T_wc): which targets the frame should show (the visibility confirmation).
+        Rendered at the map's own resolution; taken on the loop's thread when the job is submitted,
+        since the worker must not read the map while the loop changes it."""
+        render = render_map(self.slam.map, pose, self.slam.fuse_intrinsics, splat_max=self.slam.config.render.view_splat_max)
+        return rendered_target_fractions(label_state(self.slam.map), render.index, self.config.segmentation.min_probability)
+
+    def _fuse(self, res: SemanticResult) -> ProcessedFrame:
+        """Apply a semantic result on the loop's thread: label the map through a render at the
+        result's frame pose, update the targets' geometry, and segment that frame."""
+        pending = res.job
+        fused = res.fused
+        self.timings["detector_ms"].append(res.detector_ms)
+        self.timings["targets_ms"].append(res.targets_ms)
         t0 = time.perf_counter()
-        surfel_map = self.slam.map
-        K_map = self.slam.fuse_intrinsics
-        render = render_map(surfel_map, pending.pose, K_map, splat_max=self.slam.config.render.view_splat_max)
-        state = label_state(surfel_map)
-        t_render = time.perf_counter()
-        visible = rendered_target_fractions(state, render.index, self.config.segmentation.min_probability)
-        fused = self.targets.update(batch.detections, pending.depth, pending.pose, self.intrinsics, batch.frame_index,
-                                    rendered_fraction=visible)
-        self.class_prior.update_boxes(fused, batch.frame_index)
-        dynamic = self.dynamic_tracks.update(fused, pending.depth, pending.pose, self.intrinsics, batch.frame_index,
+        self.class_prior.update_boxes(fused, pending.index)
+        dynamic = self.dynamic_tracks.update(fused, pending.depth, pending.pose, self.intrinsics, pending.index,
                                              pending.timestamp)
         # Moving targets are not labelled into the static map (their pixels are not in it: a box
         # of theirs would label the static surfels behind them).
         static_boxes = [b for b in fused if not self.dynamic_tracks.is_dynamic(b)]
-        t1 = time.perf_counter()
-        self.timings["targets_ms"].append((t1 - t_render) * 1e3)
         for b in fused:
             self._target_scores[b.target_id] = b.score
+        # Label through a render of the whole map at the detection frame's pose (Algorithm 3), at
+        # the map's own resolution (the fusion resolution: one surfel per pixel there, so the
+        # render has no holes and costs 4x less than at 640x480 when fusion halves the frames).
+        surfel_map = self.slam.map
+        K_map = self.slam.fuse_intrinsics
+        render = render_map(surfel_map, pending.pose, K_map, splat_max=self.slam.config.render.view_splat_max)
+        state = label_state(surfel_map)
+        t1 = time.perf_counter()
         positions = surfel_positions(surfel_map)
         self.labeller.update(state, positions, render.index, render.vertex,
                              scale_boxes(static_boxes, K_map.width / self.intrinsics.width))
@@ -193,10 +207,10 @@ class ObjectFusionPipeline:
         if merged:
             relabel_instances(state, merged)
         t2 = time.perf_counter()
-        self.timings["render_ms"].append((t_render - t0) * 1e3)
+        self.timings["render_ms"].append((t1 - t0) * 1e3)
         self.timings["labelling_ms"].append((t2 - t1) * 1e3)
-        out = ProcessedFrame(batch.frame_index, pending.timestamp, pending.source_index, list(batch.detections), fused,
-                             dynamic=dynamic)
+        out = ProcessedFrame(pending.index, pending.timestamp, pending.source_index, list(res.raw), fused,
+                             dynamic=dynamic, color=pending.color)
         for strategy in self.strategies:
             if strategy == "global":
                 index = render.index

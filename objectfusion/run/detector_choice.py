@@ -11,8 +11,9 @@ from objectfusion.config import RunConfig
 from objectfusion.datasets import Dataset, DatasetError
 
 
-def build_detector(config: RunConfig, dataset: Dataset):
-    """The configured detector, or None for ``none`` (geometry only)."""
+def build_detector(config: RunConfig, dataset: Dataset, onnx_threads: int | None = None):
+    """The configured detector, or None for ``none`` (geometry only). ``onnx_threads``: intra-op
+    threads of an onnxruntime detector (None = onnxruntime's default, one per core)."""
     d = config.detection
     name = d.detector
     if name in ("none", ""):
@@ -33,6 +34,9 @@ def build_detector(config: RunConfig, dataset: Dataset):
             options["nms_iou"] = d.nms_iou
         if d.model_path:
             options["model_path"] = d.model_path
+        if onnx_threads:
+            options["threads"] = int(onnx_threads)
+        options["device"] = d.device  # onnxruntime provider: auto | cpu | cuda
     elif name == "torchvision" and d.model_path:
         options["weights_path"] = d.model_path
     return with_test_time_options(detection.create(name, **options), d)
