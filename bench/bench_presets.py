@@ -108,7 +108,7 @@ def run_preset(name: str, args: argparse.Namespace, work: Path) -> dict:
     if args.poses == "ground_truth":
         overrides.insert(0, "slam.initial_pose=ground_truth")
     config = load_run_config(overrides=overrides)
-    result = run(str(scene), run_dir, config)
+    result = run(str(scene), run_dir, config, overwrite=True)
     t2 = time.perf_counter()
     metrics = evaluate_run(run_dir, str(scene), grabcut=not args.no_grabcut)
     t3 = time.perf_counter()

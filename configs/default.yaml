@@ -512,3 +512,18 @@ output:
   save_map: true
   # Show a progress bar on the terminal.
   progress: true
+  # Free space (MiB) the output folder's disk must have before a run starts; a run of a few
+  # thousand frames writes a map and two checkpoints of tens of MiB each plus ~100 KiB of
+  # segmentation images per processed frame, so less than this would likely fill the disk mid-run.
+  # 0 = no check.
+  min_free_mb: 256
+
+# Checkpoints of the whole run state, for ``objectfusion run --resume``.
+checkpoint:
+  # Write a checkpoint every this many frames (and always when the run stops). A checkpoint costs
+  # about one map save (~0.1-1 s for 100k-500k surfels), so a few hundred frames keep the overhead
+  # under 1 % while a crash loses at most that many frames of work. 0 = only at stop.
+  every_frames: 250
+  # Checkpoints kept on disk, newest first; at least 2 so that a checkpoint torn by a crash while
+  # it is written still leaves the previous one to resume from.
+  keep: 2

@@ -75,10 +75,19 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         live = LiveView(host=args.host, port=args.port)
         on_frame = live.on_frame
-    result = run(args.dataset, args.out, config, on_frame=on_frame)
+    result = run(args.dataset, args.out, config, on_frame=on_frame, resume=args.resume, overwrite=args.overwrite)
     s = result.summary
+    if result.pipeline is None:
+        print(f"{args.out}: the run is already complete ({s.get('frames', '?')} frames); nothing to resume")
+        return 0
     print(f"{s['frames']} frames in {s['seconds']:.1f} s ({s['fps']:.1f} frames/s), "
           f"{s['tracking_failures']} tracking failures, {s['surfels']} surfels -> {args.out}")
+    if s.get("status") == "interrupted":
+        from objectfusion.run.stop_signals import exit_code_for
+
+        print(f"interrupted ({s['reason']}) after frame {s['last_frame']}; everything done so far is saved. "
+              f"Continue with: objectfusion run {args.dataset} --out {args.out} --resume", file=sys.stderr)
+        return exit_code_for(s["reason"])
     return 0
 
 
@@ -169,7 +178,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="run SLAM, detection, target fusion and labelling on a dataset",
                        description="Track and map a dataset, detect and fuse objects, label the map, and write "
                                    "trajectory.txt, map.surfels, summary.json, config.yaml, detections.jsonl, "
-                                   "objects.json and segmentation/ to the output folder.")
+                                   "objects.json and segmentation/ to the output folder. Ctrl-C (SIGINT) or "
+                                   "SIGTERM stops after the frame in flight and saves everything done (exit "
+                                   "130 / 143; a second Ctrl-C exits at once); --resume continues. Exit 2: "
+                                   "bad input (dataset, config, output folder).")
     p.add_argument("dataset", help="dataset folder or synthetic:NAME")
     p.add_argument("--out", required=True, help="output folder")
     _add_run_options(p)
@@ -180,6 +192,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--view", action="store_true", help="show the map growing in the web viewer")
     p.add_argument("--host", default="127.0.0.1", help="viewer address with --view (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8080, help="viewer port with --view (default 8080)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its latest checkpoint (same dataset and config); "
+                        "a folder without a run starts fresh")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the run in --out (removes only the files a run writes)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_run)
 

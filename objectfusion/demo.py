@@ -20,7 +20,8 @@ def run_demo(out: Path, frames: int = 300, seed: int = 0, quiet: bool = False) -
     write_sequence(SyntheticSequence(preset="multi", frames=frames, seed=seed, noise=True), scene, progress=not quiet)
     config = load_run_config(overrides=["detection.detector=simulated", f"output.progress={'false' if quiet else 'true'}"])
     say(f"[2/3] running SLAM + simulated detector + target fusion + labelling -> {out / 'run'}")
-    result = run(str(scene), out / "run", config)
+    # the demo owns its folder: a second demo replaces the first one's run
+    result = run(str(scene), out / "run", config, overwrite=True)
     say(f"      {result.summary['frames']} frames at {result.summary['fps']:.1f} frames/s")
     say("[3/3] evaluating against the ground truth")
     metrics = evaluate_run(out / "run", str(scene))

@@ -33,7 +33,9 @@ from objectfusion.labelling.labeller import SemanticLabeller, map_target_geometr
 from objectfusion.labelling.map_channels import ensure_label_channels, label_state, surfel_positions
 from objectfusion.labelling.segmentation import segment_render
 from objectfusion.targets.boxes import Box
-from objectfusion.targets.target_map import GlobalTargetMap
+from objectfusion.targets.target_map import GlobalTargetMap, load_target_map_state, target_map_state
+
+_SCHEDULER_COUNTERS = ("submitted", "selected", "run", "dropped_busy")
 
 
 @dataclass
@@ -199,6 +201,52 @@ class ObjectFusionPipeline:
                         "rotation": np.asarray(g.obb_rotation).tolist()},
             })
         return out
+
+    @property
+    def frames_in_flight(self) -> set[int]:
+        """Indices of the frames submitted to the detector whose detections are not fused yet."""
+        return set(self._pending)
+
+    def flush(self) -> list[ProcessedFrame]:
+        """Wait for the detection in flight and process it, keeping the worker (a checkpoint needs
+        a state with nothing in flight)."""
+        if self.scheduler is None:
+            return []
+        return [self._fuse(b) for b in self.scheduler.drain()]
+
+    def state_dict(self) -> dict:
+        """Everything the pipeline carries between frames besides the surfel map: SLAM trajectory,
+        target map, labeller RNG, scheduler counters, target scores, tracking failures, timings.
+        Numpy arrays and plain JSON values only (see :mod:`objectfusion.run.checkpoint`).
+        Call after :meth:`flush`: a detection in flight cannot be saved."""
+        if self._pending:
+            raise RuntimeError(f"ObjectFusionPipeline.state_dict: detections of frames {sorted(self._pending)} are in flight")
+        s = self.scheduler
+        return {
+            "slam": self.slam.state_dict(),
+            "targets": target_map_state(self.targets),
+            "labeller_rng": self.labeller.rng.bit_generator.state,
+            "scheduler": None if s is None else {k: int(getattr(s, k)) for k in _SCHEDULER_COUNTERS},
+            "target_scores": [[int(k), float(v)] for k, v in sorted(self._target_scores.items())],
+            "tracking_failures": [[int(i), str(r)] for i, r in self.tracking_failures],
+            "timings": {k: [float(x) for x in v] for k, v in self.timings.items()},
+        }
+
+    def load_state_dict(self, state: dict, surfel_map) -> None:
+        """Restore :meth:`state_dict` and the map saved with it into this (freshly built) pipeline."""
+        self.slam.load_state_dict(state["slam"], surfel_map)
+        load_target_map_state(self.targets, state["targets"])
+        rng = np.random.default_rng()
+        rng.bit_generator.state = state["labeller_rng"]
+        self.labeller.rng = rng
+        if (state["scheduler"] is None) != (self.scheduler is None):
+            raise ValueError("pipeline state: saved with a different detector setting (none vs a detector)")
+        if self.scheduler is not None:
+            for k in _SCHEDULER_COUNTERS:
+                setattr(self.scheduler, k, int(state["scheduler"][k]))
+        self._target_scores = {int(k): float(v) for k, v in state["target_scores"]}
+        self.tracking_failures = [(int(i), str(r)) for i, r in state["tracking_failures"]]
+        self.timings = defaultdict(list, {str(k): [float(x) for x in v] for k, v in state["timings"].items()})
 
     def timing_summary(self) -> dict[str, float]:
         """Mean milliseconds per call of each stage."""

@@ -212,3 +212,52 @@ class SurfelSLAM:
     @property
     def frame_count(self) -> int:
         return self._frame + 1
+
+    # ------------------------------------------------------------------------------------------
+
+    def state_dict(self) -> dict:
+        """The SLAM loop's state besides the map (which is saved with ``surfels.map_io``): the
+        trajectory so far, the fused poses the motion model reads, and the frame counter.
+
+        Values are numpy arrays and plain JSON types, so a checkpoint can store them without
+        pickling. ``load_state_dict`` of a fresh SurfelSLAM with the same config and intrinsics,
+        plus the saved map, continues exactly where this one stopped (the tracker and fusion hold
+        no state between frames beyond caches built from the config)."""
+        n = len(self._poses)
+        return {
+            "timestamps": np.asarray(self._timestamps, dtype=np.float64),
+            "poses": np.stack(self._poses).astype(np.float64) if n else np.zeros((0, 4, 4)),
+            "ok": np.asarray(self._ok, dtype=bool),
+            "good_poses": np.stack(self._good_poses).astype(np.float64) if self._good_poses else np.zeros((0, 4, 4)),
+            "frame": int(self._frame),
+            "initialised": bool(self._initialised),
+            "map_generation": int(self.map.generation),
+        }
+
+    def load_state_dict(self, state: dict, surfel_map: SurfelMap) -> None:
+        """Restore :meth:`state_dict` and the map saved with it (moved to this SLAM's device).
+        Raises ValueError naming the field that does not fit."""
+        poses = np.asarray(state["poses"], dtype=np.float64)
+        good = np.asarray(state["good_poses"], dtype=np.float64)
+        ts = np.asarray(state["timestamps"], dtype=np.float64)
+        ok = np.asarray(state["ok"], dtype=bool)
+        n = len(ts)
+        if poses.shape != (n, 4, 4) or ok.shape != (n,):
+            raise ValueError(f"SLAM state: poses {poses.shape} / ok {ok.shape} do not match {n} timestamps")
+        if good.ndim != 3 or good.shape[1:] != (4, 4) or len(good) != int(ok.sum()):
+            raise ValueError(f"SLAM state: good_poses {good.shape} do not match the {int(ok.sum())} tracked frames")
+        if int(state["frame"]) != n - 1:
+            raise ValueError(f"SLAM state: frame counter {state['frame']} does not match {n} stepped frames")
+        if not (np.isfinite(poses).all() and np.isfinite(ts).all()):
+            raise ValueError("SLAM state: poses or timestamps are not finite")
+        self._timestamps = [float(t) for t in ts]
+        self._poses = [p.copy() for p in poses]
+        self._ok = [bool(o) for o in ok]
+        self._good_poses = [p.copy() for p in good]
+        self._frame = int(state["frame"])
+        self._initialised = bool(state["initialised"])
+        surfel_map.growth_factor = self.config.map.growth_factor
+        if surfel_map.device != self.device:
+            surfel_map = surfel_map.to(self.device)
+        surfel_map.generation = int(state.get("map_generation", 0))
+        self.map = surfel_map

@@ -108,6 +108,8 @@ def atomic_write_text(path: str | Path, text: str) -> None:
     try:
         with os.fdopen(fd, "w") as fh:
             fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())  # the rename must not land before the data (power loss)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

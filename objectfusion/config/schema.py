@@ -28,6 +28,30 @@ class OutputConfig:
     save_map: bool = True
     # Show a progress bar on the terminal.
     progress: bool = True
+    # Free space (MiB) the output folder's disk must have before a run starts; a run of a few
+    # thousand frames writes a map and two checkpoints of tens of MiB each plus ~100 KiB of
+    # segmentation images per processed frame, so less than this would likely fill the disk
+    # mid-run. 0 = no check.
+    min_free_mb: int = 256
+
+
+@dataclass
+class CheckpointConfig:
+    """Checkpoints of the whole run state, for ``objectfusion run --resume``."""
+
+    # Write a checkpoint every this many frames (and always when the run stops). A checkpoint
+    # costs about one map save (~0.1-1 s for 100k-500k surfels), so a few hundred frames keep
+    # the overhead under 1 % while a crash loses at most that many frames of work. 0 = only at stop.
+    every_frames: int = 250
+    # Checkpoints kept on disk, newest first; at least 2 so that a checkpoint torn by a crash
+    # while it is written still leaves the previous one to resume from.
+    keep: int = 2
+
+    def __post_init__(self) -> None:
+        if self.every_frames < 0:
+            raise ValueError(f"checkpoint.every_frames must be >= 0, got {self.every_frames}")
+        if self.keep < 2:
+            raise ValueError(f"checkpoint.keep must be >= 2 (a torn checkpoint falls back to the previous one), got {self.keep}")
 
 
 @dataclass
@@ -42,6 +66,7 @@ class RunConfig:
     segmentation: SegmentationConfig = field(default_factory=SegmentationConfig)
     grabcut: GrabCutConfig = field(default_factory=GrabCutConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
 
 
 def load_run_config(files: list[str | Path] = (), overrides: list[str] = ()) -> RunConfig:

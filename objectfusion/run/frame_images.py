@@ -12,7 +12,7 @@ import numpy as np
 from objectfusion.labelling.segmentation import colorize
 from objectfusion.pipeline import ProcessedFrame
 from objectfusion.run_folder.layout import SEGMENTATION_DIR, THUMBNAILS_DIR
-from objectfusion.run_folder.write import atomic_write_png
+from objectfusion.run_folder.write import atomic_write_image, atomic_write_png
 
 THUMBNAIL_WIDTH = 160
 """Thumbnail width in pixels (the viewer's frustums and playback panel)."""
@@ -35,7 +35,7 @@ class FrameImageWriter:
             # Small thumbnails for the viewer's frustums and playback panel.
             h, w = color.shape[:2]
             small = cv2.resize(color, (THUMBNAIL_WIDTH, max(1, round(h * THUMBNAIL_WIDTH / w))), interpolation=cv2.INTER_AREA)
-            cv2.imwrite(str(self.thumbnails / f"{p.index:06d}.jpg"), cv2.cvtColor(small, cv2.COLOR_RGB2BGR))
+            atomic_write_image(self.thumbnails / f"{p.index:06d}.jpg", small)
         for s, d in self.dirs.items():
             cls, inst = p.class_masks[s], p.instance_masks[s]
             atomic_write_png(d / f"{p.index:06d}.png", cls)

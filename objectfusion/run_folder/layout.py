@@ -16,6 +16,13 @@ Layout (every file optional except where a reader needs it)::
     DIR/segmentation/<strategy>/000123_color.png     colour preview
     DIR/segmentation/<strategy>/instance/000123.png  uint16 target id
     DIR/thumbnails/000123.jpg                        small RGB thumbnails of the processed frames
+    DIR/checkpoints/000250/                          run state after 250 frames, for --resume
+                                                     (objectfusion.run.checkpoint; the newest two kept)
+
+summary.json's "status" says how the run ended: "running" (still going, or killed), "complete",
+"interrupted" (SIGINT/SIGTERM; "reason" says which) or "failed" ("reason" says why); "last_frame"
+is the index of the last frame done. Only the files named here belong to a run: ``--overwrite``
+removes these and nothing else.
 """
 
 SEMANTIC_CLASS_CHANNEL = "semantic_class"
@@ -31,3 +38,9 @@ DETECTIONS_FILE = "detections.jsonl"
 OBJECTS_FILE = "objects.json"
 SEGMENTATION_DIR = "segmentation"
 THUMBNAILS_DIR = "thumbnails"
+CHECKPOINT_DIR = "checkpoints"
+
+RUN_FILES = (MAP_FILE, TRAJECTORY_FILE, SUMMARY_FILE, CONFIG_FILE, DETECTIONS_FILE, OBJECTS_FILE)
+"""The single files a run writes (besides the folders SEGMENTATION_DIR, THUMBNAILS_DIR, CHECKPOINT_DIR)."""
+RUN_MARKERS = (SUMMARY_FILE, CONFIG_FILE, TRAJECTORY_FILE, MAP_FILE, CHECKPOINT_DIR)
+"""Any of these in a folder means it holds a run."""

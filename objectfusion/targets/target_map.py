@@ -38,7 +38,7 @@ Reading of Algorithm 1 implemented here (the paper leaves these points open):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Sequence
 
 import numpy as np
@@ -409,3 +409,60 @@ class GlobalTargetMap:
         T = np.asarray(T_wc)
         if T.shape != (4, 4) or not np.isfinite(T).all():
             raise ValueError(f"GlobalTargetMap.update: T_wc must be a finite 4x4 camera-to-world matrix, got shape {T.shape}")
+
+
+# ---------------------------------------------------------------------- checkpoint state
+# Explicit, JSON-safe state (numbers, strings, lists, numpy arrays): a checkpoint stores it
+# without pickling and validates it field by field when it is read back.
+
+def _box_state(b: Box) -> dict:
+    return {f.name: getattr(b, f.name) for f in fields(Box)}
+
+
+def _box_from(d: dict) -> Box:
+    return Box(**{f.name: d[f.name] for f in fields(Box)})
+
+
+def _vec_or_none(v) -> np.ndarray | None:
+    return None if v is None else np.asarray(v, dtype=np.float64).reshape(3)
+
+
+def target_map_state(tm: GlobalTargetMap) -> dict:
+    """The state of ``tm`` between two updates (targets, id counter, pending prediction, output rule)."""
+    targets = []
+    for t in tm.targets:
+        d = {f.name: getattr(t, f.name) for f in fields(Target)}
+        d["box"] = _box_state(t.box)
+        targets.append(d)
+    pending = None
+    if tm._pending is not None:
+        p = tm._pending
+        pending = {"boxes": [_box_state(b) for b in p.boxes], "frame_index": int(p.frame_index),
+                   "anchors": {f.name: np.asarray(getattr(p.anchors, f.name)) for f in fields(BoxAnchors)}}
+    return {"targets": targets, "next_id": int(tm._next_id), "pending": pending,
+            "initialised": bool(tm._initialised), "processed": [int(i) for i in tm._processed]}
+
+
+def load_target_map_state(tm: GlobalTargetMap, state: dict) -> None:
+    """Restore :func:`target_map_state` into ``tm``; raises ValueError/KeyError/TypeError on a malformed state."""
+    targets: dict[int, Target] = {}
+    for d in state["targets"]:
+        kw = {f.name: d[f.name] for f in fields(Target)}
+        kw["box"] = _box_from(d["box"])
+        kw["center_w"], kw["extent"] = _vec_or_none(d["center_w"]), _vec_or_none(d["extent"])
+        t = Target(**kw)
+        targets[int(t.id)] = t
+    pending = None
+    if state["pending"] is not None:
+        p = state["pending"]
+        a = p["anchors"]
+        anchors = BoxAnchors(**{f.name: np.asarray(a[f.name]) for f in fields(BoxAnchors)})
+        boxes = [_box_from(b) for b in p["boxes"]]
+        if len(anchors.valid) != len(boxes):
+            raise ValueError(f"target map state: {len(boxes)} pending boxes but {len(anchors.valid)} anchors")
+        pending = _PendingPrediction(boxes, anchors, int(p["frame_index"]))
+    tm._targets = targets
+    tm._next_id = int(state["next_id"])
+    tm._pending = pending
+    tm._initialised = bool(state["initialised"])
+    tm._processed = [int(i) for i in state["processed"]]

@@ -1,0 +1,137 @@
+"""Checkpoints and --resume (#14): a resumed run's outputs are the uninterrupted run's; a torn
+checkpoint falls back to the previous one; another dataset or config is refused; a fatal frame
+error keeps the work done."""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+
+import numpy as np
+import pytest
+
+from objectfusion.config import load_run_config
+from objectfusion.datasets import DatasetError
+from objectfusion.run import run
+from objectfusion.run.checkpoint import CheckpointError, list_checkpoints, read_checkpoint
+from objectfusion.synthetic import SyntheticSequence, write_sequence
+from surfels.trajectory import read_tum_trajectory
+
+FRAMES = 14
+OVERRIDES = ["detection.detector=simulated", "detection.every_n=2", "output.progress=false",
+             "checkpoint.every_frames=4"]
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    out = tmp_path_factory.mktemp("scene") / "single"
+    write_sequence(SyntheticSequence(preset="single", frames=FRAMES, seed=1, noise=True, width=320, height=240), out,
+                   progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def config():
+    return load_run_config(overrides=OVERRIDES)
+
+
+@pytest.fixture(scope="module")
+def reference(scene, config, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ref")
+    result = run(str(scene), out, config)
+    assert result.summary["status"] == "complete"
+    return out
+
+
+def _stop_at(index: int):
+    def on_frame(pipe, frame, result, processed):
+        if frame.index == index:
+            raise KeyboardInterrupt
+
+    return on_frame
+
+
+def _assert_same_outputs(a, b):
+    ta, pa = read_tum_trajectory(a / "trajectory.txt")
+    tb, pb = read_tum_trajectory(b / "trajectory.txt")
+    assert len(pa) == len(pb) == FRAMES
+    np.testing.assert_array_equal(ta, tb)
+    assert np.abs(pa[:, :3, 3] - pb[:, :3, 3]).max() < 5e-4
+    objects = lambda d: {(o["id"], o["class_name"]) for o in json.loads((d / "objects.json").read_text())["objects"]}  # noqa: E731
+    assert objects(a) == objects(b) and objects(a)
+    assert (a / "detections.jsonl").read_text() == (b / "detections.jsonl").read_text()
+    sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
+    assert sa["surfels"] == sb["surfels"] and sa["frames"] == sb["frames"] == FRAMES
+
+
+def test_interrupt_and_resume_match_the_uninterrupted_run(scene, config, reference, tmp_path):
+    out = tmp_path / "run"
+    part = run(str(scene), out, config, on_frame=_stop_at(9))
+    assert part.summary["status"] == "interrupted" and part.summary["last_frame"] == 9
+    assert [p.name for p in list_checkpoints(out)] == ["000010", "000008"]  # the newest two
+    done = run(str(scene), out, config, resume=True)
+    assert done.summary["status"] == "complete" and done.summary["resumed_from"] == 10
+    _assert_same_outputs(reference, out)
+    # resuming a complete run has nothing to do
+    assert run(str(scene), out, config, resume=True).pipeline is None
+
+
+def test_torn_checkpoint_falls_back_to_the_previous_one(scene, config, reference, tmp_path, caplog):
+    out = tmp_path / "run"
+    run(str(scene), out, config, on_frame=_stop_at(9))
+    newest = out / "checkpoints" / "000010" / "map.surfels"
+    data = bytearray(newest.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    newest.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="checksum"):
+        read_checkpoint(newest.parent)
+    with caplog.at_level(logging.WARNING):
+        done = run(str(scene), out, config, resume=True)
+    assert "000010" in caplog.text and "checksum" in caplog.text
+    assert done.summary["resumed_from"] == 8
+    _assert_same_outputs(reference, out)
+
+
+def test_torn_manifest_falls_back(scene, config, tmp_path):
+    out = tmp_path / "run"
+    run(str(scene), out, config, on_frame=_stop_at(5))
+    (out / "checkpoints" / "000006" / "manifest.json").write_text('{"format": "objectfusion.chec')
+    done = run(str(scene), out, config, resume=True)
+    assert done.summary["resumed_from"] == 4 and done.summary["frames"] == FRAMES
+
+
+def test_resume_with_another_config_or_dataset_is_refused(scene, config, tmp_path):
+    out = tmp_path / "run"
+    run(str(scene), out, config, on_frame=_stop_at(5))
+    other = load_run_config(overrides=OVERRIDES + ["targets.iou_threshold=0.3"])
+    with pytest.raises(CheckpointError, match=r"targets\.iou_threshold: checkpoint has 0\.5, now 0\.3"):
+        run(str(scene), out, other, resume=True)
+    moved = tmp_path / "copy"
+    shutil.copytree(scene, moved)
+    with pytest.raises(CheckpointError, match="dataset spec"):
+        run(str(moved), out, config, resume=True)
+    # the progress bar is presentation only
+    quiet = load_run_config(overrides=OVERRIDES + ["output.progress=true"])
+    assert run(str(scene), out, quiet, resume=True).summary["status"] == "complete"
+
+
+def test_fatal_frame_error_keeps_the_work_and_resume_finishes(scene, config, reference, tmp_path):
+    data = tmp_path / "data"
+    shutil.copytree(scene, data)
+    bad = sorted((data / "depth").iterdir())[7]
+    good = bad.read_bytes()
+    bad.write_bytes(good[:40])  # truncated PNG
+    out = tmp_path / "run"
+    with pytest.raises(DatasetError, match=bad.name):
+        run(str(data), out, config)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed" and bad.name in summary["reason"] and summary["last_frame"] == 6
+    _, poses = read_tum_trajectory(out / "trajectory.txt")
+    assert len(poses) == 7 and (out / "map.surfels").is_file() and (out / "objects.json").is_file()
+    bad.write_bytes(good)
+    done = run(str(data), out, config, resume=True)
+    assert done.summary["status"] == "complete" and done.summary["resumed_from"] == 7
+    ta, pa = read_tum_trajectory(reference / "trajectory.txt")
+    tb, pb = read_tum_trajectory(out / "trajectory.txt")
+    assert np.abs(pa[:, :3, 3] - pb[:, :3, 3]).max() < 5e-4
