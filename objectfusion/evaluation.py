@@ -86,7 +86,9 @@ def _detection(d: dict) -> Detection:
 def evaluate_run(run_dir: str | Path, gt_spec: str, dataset_config: DatasetConfig | None = None,
                  skip_first: int = 10, grabcut: bool = True) -> dict:
     """Metrics of a run folder against the ground truth of ``gt_spec`` (see the module doc)."""
-    run = Path(run_dir)
+    from objectfusion.run_folder.read import RunFolder
+
+    run = RunFolder(run_dir).path  # says so when the folder is not a run folder
     traj = run / "trajectory.txt"
     if not traj.is_file():
         raise DatasetError(f"{traj}: missing; not a run folder written by `objectfusion run`")

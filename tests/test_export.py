@@ -205,10 +205,13 @@ def test_bad_input_errors_name_the_problem(tmp_path, run_dir):
     with pytest.raises(ValueError, match=r"\.glb"):
         export_run(run_dir, "glb", tmp_path / "scene.ply")
     (tmp_path / "empty").mkdir()
-    with pytest.raises(RunFolderError, match="map.surfels"):
+    with pytest.raises(RunFolderError, match="is not a run folder"):
         export_run(tmp_path / "empty", "ply", tmp_path / "o")
     with pytest.raises(RunFolderError, match="does not exist"):
         RunFolder(tmp_path / "nope")
+    (tmp_path / "empty" / "summary.json").write_text('{"status": "failed"}')
+    with pytest.raises(RunFolderError, match="map.surfels"):
+        export_run(tmp_path / "empty", "ply", tmp_path / "o")
     (tmp_path / "empty" / "objects.json").write_text('{"objects": [{"id": 1, "class_name": "cup"}]}')
     with pytest.raises(RunFolderError, match=r"objects.json: objects\[0\]: missing field 'class_id'"):
         RunFolder(tmp_path / "empty").objects()

@@ -125,3 +125,18 @@ def test_run_into_a_folder_with_a_run(tmp_path, flag, capsys):
     # files the run does not own are never touched
     assert (out / "notes.txt").read_text() == "mine"
     assert (out / "segmentation" / "keep.png").read_bytes() == b"x"
+
+
+@pytest.mark.parametrize("command", [["view"], ["export", "--format", "ply", "--out", "OUT"], ["eval", "run", "--gt", "synthetic:single"]],
+                         ids=["view", "export", "eval"])
+def test_commands_on_a_folder_that_is_not_a_run_folder_say_so(tmp_path, command, capsys):
+    from objectfusion.cli import main
+
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    (folder / "cat.jpg").write_bytes(b"\xff\xd8")
+    args = [a.replace("OUT", str(tmp_path / "o")) for a in command]
+    rc = main([args[0], *args[1:2], str(folder), *args[2:]] if args[0] == "eval" else [args[0], str(folder), *args[1:]])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert f"{folder} is not a run folder" in err

@@ -17,7 +17,7 @@ import numpy as np
 from detection.types import Detection
 
 from objectfusion.run_folder.layout import (
-    DETECTIONS_FILE, MAP_FILE, OBJECTS_FILE, SEGMENTATION_DIR, SEMANTIC_CLASS_CHANNEL,
+    DETECTIONS_FILE, MAP_FILE, OBJECTS_FILE, RUN_MARKERS, SEGMENTATION_DIR, SEMANTIC_CLASS_CHANNEL,
     SEMANTIC_INSTANCE_CHANNEL, SUMMARY_FILE, THUMBNAILS_DIR, TRAJECTORY_FILE,
 )
 
@@ -272,6 +272,10 @@ class RunFolder:
         self.path = Path(path)
         if not self.path.is_dir():
             raise RunFolderError(f"run folder {self.path} does not exist or is not a folder")
+        if not any((self.path / m).exists() for m in RUN_MARKERS):
+            raise RunFolderError(
+                f"{self.path} is not a run folder (it has none of {', '.join(RUN_MARKERS)}); "
+                f"write one with `objectfusion run DATASET --out {self.path}`")
 
     def file(self, name: str) -> Path:
         return self.path / name
