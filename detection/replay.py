@@ -59,13 +59,17 @@ def _parse_box(entry: dict, where: str) -> Detection:
         box = entry["box"]
         if not isinstance(box, (list, tuple)) or len(box) != 4:
             raise ValueError(f"{where}: 'box' must be [x0, y0, x1, y1], got {box!r}")
-        return Detection.from_xyxy(*map(float, box), name, cid, score)
-    try:
-        return Detection(float(entry["x_left"]), float(entry["y_top"]), float(entry["width"]),
-                         float(entry["height"]), name, cid, score)
-    except KeyError as err:
-        raise ValueError(f"{where}: a box needs x_left, y_top, width, height or box [x0, y0, x1, y1]; "
-                         f"missing {err}") from None
+        det = Detection.from_xyxy(*map(float, box), name, cid, score)
+    else:
+        try:
+            det = Detection(float(entry["x_left"]), float(entry["y_top"]), float(entry["width"]),
+                            float(entry["height"]), name, cid, score)
+        except KeyError as err:
+            raise ValueError(f"{where}: a box needs x_left, y_top, width, height or box [x0, y0, x1, y1]; "
+                             f"missing {err}") from None
+    if not np.isfinite([det.x_left, det.y_top, det.width, det.height]).all():
+        raise ValueError(f"{where}: box coordinates must be finite numbers (pixels)")
+    return det
 
 
 class ReplayDetector:

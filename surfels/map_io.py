@@ -29,6 +29,8 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -112,8 +114,13 @@ def save_map(surfel_map: SurfelMap, path: str | Path, metadata: dict | None = No
 def read_header(path: str | Path) -> dict:
     """The JSON header of a map file (validated: format name and version)."""
     path = Path(path)
-    with _open(path) as z:
-        return _header(z, path)
+    try:
+        with _open(path) as z:
+            return _header(z, path)
+    except (MapFormatError, FileNotFoundError):
+        raise
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError, AttributeError) as exc:
+        raise MapFormatError(f"{path}: damaged surfel map ({type(exc).__name__}: {exc})") from None
 
 
 def _open(path: Path):
@@ -144,6 +151,17 @@ def load_map(path: str | Path, device: str | torch.device = "cpu") -> SurfelMap:
 
     The header (with the caller's metadata) is available from :func:`read_header`."""
     path = Path(path)
+    try:
+        return _load_map(path, device)
+    except (MapFormatError, FileNotFoundError):
+        raise
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError, TypeError, AttributeError,
+            OverflowError) as exc:
+        # a damaged archive (bad CRC, truncated member) or a header whose values have the wrong types
+        raise MapFormatError(f"{path}: damaged surfel map ({type(exc).__name__}: {exc})") from None
+
+
+def _load_map(path: Path, device) -> SurfelMap:
     with _open(path) as z:
         header = _header(z, path)
         n = int(header["count"])

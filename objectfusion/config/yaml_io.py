@@ -178,9 +178,12 @@ def read_yaml(path: str | Path) -> dict:
     """Read a YAML mapping; errors name the file (and the line for syntax errors)."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: expected a UTF-8 YAML config file, found byte 0x{exc.object[exc.start]:02x} "
+                          f"at offset {exc.start}") from None
     except OSError as exc:
-        raise ConfigError(f"{path}: cannot read config file ({exc.strerror})") from None
+        raise ConfigError(f"{path}: cannot read config file ({exc.strerror or exc})") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:

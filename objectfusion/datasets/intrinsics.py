@@ -10,12 +10,13 @@ Presets (pinhole, 640x480):
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 from surfels.camera import Intrinsics
 
-from objectfusion.datasets.errors import DatasetError
+from objectfusion.datasets.errors import DatasetError, read_text_lines
 
 
 @dataclass(frozen=True)
@@ -41,7 +42,7 @@ _REQUIRED = ("width", "height", "fx", "fy", "cx", "cy")
 def read_intrinsics_file(path: Path, default_depth_scale: float | None = None) -> CameraModel:
     """Read a JSON intrinsics file with keys width, height, fx, fy, cx, cy[, depth_scale]."""
     try:
-        data = json.loads(Path(path).read_text())
+        data = json.loads("".join(read_text_lines(path, "JSON intrinsics file")))
     except OSError as exc:
         raise DatasetError(f"{path}: cannot read intrinsics file ({exc.strerror})") from None
     except json.JSONDecodeError as exc:
@@ -52,8 +53,9 @@ def read_intrinsics_file(path: Path, default_depth_scale: float | None = None) -
     if missing:
         raise DatasetError(f"{path}: missing key(s) {', '.join(missing)}; expected {', '.join(_REQUIRED)}, depth_scale")
     for key in _REQUIRED + ("depth_scale",):
-        if key in data and (isinstance(data[key], bool) or not isinstance(data[key], (int, float))):
-            raise DatasetError(f"{path}: field {key!r} must be a number, got {data[key]!r}")
+        if key in data and (isinstance(data[key], bool) or not isinstance(data[key], (int, float))
+                            or not math.isfinite(data[key])):
+            raise DatasetError(f"{path}: field {key!r} must be a finite number, got {data[key]!r}")
     scale = data.get("depth_scale", default_depth_scale)
     if scale is None:
         raise DatasetError(f"{path}: missing key depth_scale (stored depth units per metre, e.g. 5000 or 1000)")

@@ -19,7 +19,7 @@ import numpy as np
 from surfels.trajectory import pose_from_tum
 
 from objectfusion.datasets.base import FrameSource
-from objectfusion.datasets.errors import DatasetError
+from objectfusion.datasets.errors import DatasetError, read_text_lines
 
 FRAME_RATE_HZ = 30.0
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg"}
@@ -32,21 +32,20 @@ def is_plain(folder: Path) -> bool:
 def read_pose_lines(path: Path) -> list[tuple[float | None, np.ndarray]]:
     """poses.txt rows as (timestamp or None, T_wc)."""
     out = []
-    with open(path) as fh:
-        for lineno, line in enumerate(fh, start=1):
-            line = line.strip()
-            if not line or line.startswith("#"):
-                continue
-            f = line.split()
-            if len(f) not in (8, 16):
-                raise DatasetError(
-                    f"{path}:{lineno}: expected 8 fields 't tx ty tz qx qy qz qw' or 16 numbers of a 4x4 matrix, got {len(f)}"
-                )
-            try:
-                v = np.array([float(x) for x in f])
-            except ValueError:
-                raise DatasetError(f"{path}:{lineno}: expected numbers, got {line!r}") from None
-            out.append((v[0], pose_from_tum(v[1:])) if len(f) == 8 else (None, v.reshape(4, 4)))
+    for lineno, line in enumerate(read_text_lines(path, "pose file (12 or 16 numbers a line)"), start=1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        f = line.split()
+        if len(f) not in (8, 16):
+            raise DatasetError(
+                f"{path}:{lineno}: expected 8 fields 't tx ty tz qx qy qz qw' or 16 numbers of a 4x4 matrix, got {len(f)}"
+            )
+        try:
+            v = np.array([float(x) for x in f])
+        except ValueError:
+            raise DatasetError(f"{path}:{lineno}: expected numbers, got {line!r}") from None
+        out.append((v[0], pose_from_tum(v[1:])) if len(f) == 8 else (None, v.reshape(4, 4)))
     return out
 
 

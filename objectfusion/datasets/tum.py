@@ -25,7 +25,7 @@ import numpy as np
 from surfels.trajectory import matrix_to_quaternion, quaternion_to_matrix, read_tum_trajectory
 
 from objectfusion.datasets.base import FrameSource
-from objectfusion.datasets.errors import DatasetError
+from objectfusion.datasets.errors import DatasetError, read_text_lines
 
 MAX_ASSOCIATION_DT = 0.02
 
@@ -35,19 +35,18 @@ def read_list_file(path: Path) -> tuple[np.ndarray, list[str]]:
     if not path.is_file():
         raise DatasetError(f"{path}: list file not found")
     stamps, files = [], []
-    with open(path) as fh:
-        for lineno, line in enumerate(fh, start=1):
-            line = line.strip()
-            if not line or line.startswith("#"):
-                continue
-            fields = line.split()
-            if len(fields) < 2:
-                raise DatasetError(f"{path}:{lineno}: expected 'timestamp filename', got {line!r}")
-            try:
-                stamps.append(float(fields[0]))
-            except ValueError:
-                raise DatasetError(f"{path}:{lineno}: timestamp {fields[0]!r} is not a number") from None
-            files.append(fields[1])
+    for lineno, line in enumerate(read_text_lines(path, "TUM list file ('timestamp filename' lines)"), start=1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        fields = line.split()
+        if len(fields) < 2:
+            raise DatasetError(f"{path}:{lineno}: expected 'timestamp filename', got {line!r}")
+        try:
+            stamps.append(float(fields[0]))
+        except ValueError:
+            raise DatasetError(f"{path}:{lineno}: timestamp {fields[0]!r} is not a number") from None
+        files.append(fields[1])
     if not files:
         raise DatasetError(f"{path}: no entries (expected lines 'timestamp filename')")
     return np.array(stamps), files
@@ -60,28 +59,27 @@ def _is_depth_path(p: str) -> bool:
 def read_associations(path: Path) -> list[tuple[float, str, float, str]]:
     """Parse associations.txt into (t_rgb, rgb_path, t_depth, depth_path), whatever the column order."""
     rows = []
-    with open(path) as fh:
-        for lineno, line in enumerate(fh, start=1):
-            line = line.strip()
-            if not line or line.startswith("#"):
-                continue
-            f = line.split()
-            if len(f) < 4:
-                raise DatasetError(f"{path}:{lineno}: expected 't path t path' (4 fields), got {len(f)}")
-            try:
-                t1, t2 = float(f[0]), float(f[2])
-            except ValueError:
-                raise DatasetError(f"{path}:{lineno}: timestamps must be numbers, got {f[0]!r} and {f[2]!r}") from None
-            first_depth, second_depth = _is_depth_path(f[1]), _is_depth_path(f[3])
-            if first_depth and not second_depth:
-                rows.append((t2, f[3], t1, f[1]))
-            elif second_depth and not first_depth:
-                rows.append((t1, f[1], t2, f[3]))
-            else:
-                raise DatasetError(
-                    f"{path}:{lineno}: cannot tell the colour from the depth path in {f[1]!r} and {f[3]!r} "
-                    "(expected one path under a folder named like 'depth')"
-                )
+    for lineno, line in enumerate(read_text_lines(path, "associations file ('t rgb t depth' lines)"), start=1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        f = line.split()
+        if len(f) < 4:
+            raise DatasetError(f"{path}:{lineno}: expected 't path t path' (4 fields), got {len(f)}")
+        try:
+            t1, t2 = float(f[0]), float(f[2])
+        except ValueError:
+            raise DatasetError(f"{path}:{lineno}: timestamps must be numbers, got {f[0]!r} and {f[2]!r}") from None
+        first_depth, second_depth = _is_depth_path(f[1]), _is_depth_path(f[3])
+        if first_depth and not second_depth:
+            rows.append((t2, f[3], t1, f[1]))
+        elif second_depth and not first_depth:
+            rows.append((t1, f[1], t2, f[3]))
+        else:
+            raise DatasetError(
+                f"{path}:{lineno}: cannot tell the colour from the depth path in {f[1]!r} and {f[3]!r} "
+                "(expected one path under a folder named like 'depth')"
+            )
     if not rows:
         raise DatasetError(f"{path}: no entries (expected lines 't rgb/x.png t depth/x.png')")
     return rows
@@ -170,8 +168,10 @@ def list_tum_frames(folder: Path, stamp: str = "depth") -> list[FrameSource]:
     if gt_path.is_file():
         try:
             gt_t, gt_T = read_tum_trajectory(gt_path)
-        except ValueError as exc:
-            raise DatasetError(str(exc)) from None
+        except (ValueError, OSError) as exc:
+            msg = str(exc)
+            raise DatasetError(msg if str(gt_path) in msg else f"{gt_path}: expected a TUM trajectory "
+                               f"'t tx ty tz qx qy qz qw' as UTF-8 text ({msg})") from None
         poses = poses_at(stamps, gt_t, gt_T)
     else:
         poses = [None] * len(rows)
@@ -186,9 +186,8 @@ def associations_are_depth_first(folder: Path) -> bool:
     assoc = folder / "associations.txt"
     if not assoc.is_file():
         return False
-    with open(assoc) as fh:
-        for line in fh:
-            f = line.split()
-            if len(f) >= 4 and not line.startswith("#"):
-                return _is_depth_path(f[1]) and not _is_depth_path(f[3])
+    for line in read_text_lines(assoc, "associations file ('t rgb t depth' lines)"):
+        f = line.split()
+        if len(f) >= 4 and not line.startswith("#"):
+            return _is_depth_path(f[1]) and not _is_depth_path(f[3])
     return False

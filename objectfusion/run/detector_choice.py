@@ -34,4 +34,14 @@ def build_detector(config: RunConfig, dataset: Dataset):
             options["model_path"] = d.model_path
     elif name == "torchvision" and d.model_path:
         options["weights_path"] = d.model_path
+    if name.startswith("replay:"):
+        return replay_detector(name[len("replay:"):])
     return detection.create(name, **options)
+
+
+def replay_detector(path: str | Path):
+    """A replay detector on ``path``; a missing or malformed file is a DatasetError naming it."""
+    try:
+        return detection.create(f"replay:{path}")
+    except (OSError, ValueError, ArithmeticError) as exc:
+        raise DatasetError(f"replay detections {path}: {exc}") from None

@@ -221,6 +221,16 @@ def _vec3(value: Any, where: str) -> np.ndarray:
 
 def parse_object(d: dict, where: str) -> ObjectRecord:
     """An :class:`ObjectRecord` from one objects.json entry (``where`` names it in errors)."""
+    if not isinstance(d, dict):
+        raise RunFolderError(f"{where}: expected an object, got {type(d).__name__}")
+    try:
+        return _parse_object(d, where)
+    except (TypeError, ValueError, AttributeError, OverflowError) as exc:
+        raise RunFolderError(f"{where}: expected integer id and class_id, a class_name, numbers for score and "
+                             f"n_surfels ({exc})") from None
+
+
+def _parse_object(d: dict, where: str) -> ObjectRecord:
     for key in ("id", "class_name", "class_id"):
         if key not in d:
             raise RunFolderError(f"{where}: missing field {key!r}")
@@ -248,10 +258,33 @@ def parse_object(d: dict, where: str) -> ObjectRecord:
 
 def _detection(d: dict, where: str) -> Detection:
     try:
-        return Detection(float(d["x_left"]), float(d["y_top"]), float(d["width"]), float(d["height"]),
-                         str(d["class_name"]), int(d["class_id"]), float(d.get("score", 0.0)))
-    except (KeyError, TypeError, ValueError) as exc:
+        det = Detection(float(d["x_left"]), float(d["y_top"]), float(d["width"]), float(d["height"]),
+                        str(d["class_name"]), int(d["class_id"]), float(d.get("score", 0.0)))
+    except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as exc:
         raise RunFolderError(f"{where}: expected x_left, y_top, width, height, class_name, class_id, score ({exc})") from None
+    if not np.isfinite([det.x_left, det.y_top, det.width, det.height, det.score]).all():
+        raise RunFolderError(f"{where}: box and score must be finite numbers")
+    return det
+
+
+def _read_text(path: Path, what: str) -> str:
+    """A run-folder file as UTF-8 text; unreadable or not UTF-8 is a RunFolderError naming it."""
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise RunFolderError(f"{path}: damaged, expected UTF-8 {what} (byte 0x{exc.object[exc.start]:02x} "
+                             f"at offset {exc.start})") from None
+    except OSError as exc:
+        raise RunFolderError(f"{path}: cannot read {what} ({exc.strerror or exc})") from None
+
+
+def _read_json(path: Path, what: str) -> Any:
+    try:
+        return json.loads(_read_text(path, what))
+    except json.JSONDecodeError as exc:
+        raise RunFolderError(f"{path}: damaged, not valid JSON ({exc})") from None
+    except RecursionError:
+        raise RunFolderError(f"{path}: damaged, JSON nested too deeply") from None
 
 
 def _frame_files(folder: Path, pattern: re.Pattern) -> dict[int, Path]:
@@ -296,20 +329,22 @@ class RunFolder:
         from surfels.trajectory import read_tum_trajectory
 
         p = self._require(TRAJECTORY_FILE, "TUM trajectory 't tx ty tz qx qy qz qw'")
+        _read_text(p, "TUM trajectory")  # readable UTF-8 text, or an error naming the file
         try:
             return read_tum_trajectory(p)
-        except ValueError as exc:
-            raise RunFolderError(str(exc)) from None
+        except (ValueError, OSError) as exc:
+            msg = str(exc)
+            raise RunFolderError(msg if str(p) in msg else f"{p}: {msg}") from None
 
     def summary(self) -> dict:
         """summary.json as a dict ({} when absent)."""
         p = self.path / SUMMARY_FILE
         if not p.is_file():
             return {}
-        try:
-            return json.loads(p.read_text())
-        except json.JSONDecodeError as exc:
-            raise RunFolderError(f"{p}: not valid JSON ({exc})") from None
+        data = _read_json(p, "JSON summary")
+        if not isinstance(data, dict):
+            raise RunFolderError(f"{p}: damaged, expected a JSON object, got {type(data).__name__}")
+        return data
 
     def load_map(self, device: str = "cpu") -> Any:
         """The surfel map (``surfels.map.SurfelMap``) from map.surfels, via ``surfels.map_io``."""
@@ -330,10 +365,7 @@ class RunFolder:
         p = self.path / OBJECTS_FILE
         if not p.is_file():
             return []
-        try:
-            data = json.loads(p.read_text())
-        except json.JSONDecodeError as exc:
-            raise RunFolderError(f"{p}: not valid JSON ({exc})") from None
+        data = _read_json(p, "JSON object list")
         if not isinstance(data, dict) or not isinstance(data.get("objects"), list):
             raise RunFolderError(f"{p}: expected {{\"objects\": [...]}}")
         return [parse_object(o, f"{p}: objects[{k}]") for k, o in enumerate(data["objects"])]
@@ -344,22 +376,27 @@ class RunFolder:
         if not p.is_file():
             return []
         out = []
-        with open(p) as fh:
-            for lineno, line in enumerate(fh, start=1):
-                line = line.strip()
-                if not line:
-                    continue
-                where = f"{p}:{lineno}"
-                try:
-                    d = json.loads(line)
-                except json.JSONDecodeError as exc:
-                    raise RunFolderError(f"{where}: not valid JSON ({exc})") from None
-                if "frame" not in d:
-                    raise RunFolderError(f"{where}: missing field 'frame'")
-                raw = [_detection(b, f"{where} raw[{k}]") for k, b in enumerate(d.get("raw", []))]
+        for lineno, line in enumerate(_read_text(p, "JSON lines").splitlines(), start=1):
+            line = line.strip()
+            if not line:
+                continue
+            where = f"{p}:{lineno}"
+            try:
+                d = json.loads(line)
+            except (json.JSONDecodeError, RecursionError) as exc:
+                raise RunFolderError(f"{where}: not valid JSON ({exc})") from None
+            if not isinstance(d, dict) or "frame" not in d:
+                raise RunFolderError(f"{where}: expected an object with field 'frame'")
+            if not isinstance(d.get("raw", []), list) or not isinstance(d.get("fused", []), list):
+                raise RunFolderError(f"{where}: 'raw' and 'fused' must be lists of boxes")
+            raw = [_detection(b, f"{where} raw[{k}]") for k, b in enumerate(d.get("raw", []))]
+            try:
                 fused = [FusedDetection(_detection(b, f"{where} fused[{k}]"), int(b.get("target_id", 0)))
                          for k, b in enumerate(d.get("fused", []))]
                 out.append(FrameDetections(int(d["frame"]), float(d.get("timestamp", float("nan"))), raw, fused))
+            except (TypeError, ValueError, AttributeError, OverflowError) as exc:
+                raise RunFolderError(f"{where}: expected an integer 'frame', a number 'timestamp' and boxes "
+                                     f"with an integer 'target_id' ({exc})") from None
         return out
 
     def segmentation_strategies(self) -> list[str]:
