@@ -28,13 +28,12 @@ import cv2
 import numpy as np
 
 from surfels.evaluation import evaluate_poses
-from surfels.trajectory import read_tum_trajectory
 
 from objectfusion.baselines.grabcut import grabcut_segment
 from objectfusion.datasets import DatasetConfig, DatasetError, open_dataset
 from objectfusion.metrics.detection import detection_scores
 from objectfusion.metrics.segmentation import ConfusionMatrix, segmentation_metrics
-from objectfusion.run_folder.read import read_jsonl
+from objectfusion.run_folder.read import RunFolderError, read_jsonl
 from detection.types import Detection
 from detection.vocabulary import COCO80
 
@@ -88,7 +87,8 @@ def evaluate_run(run_dir: str | Path, gt_spec: str, dataset_config: DatasetConfi
     """Metrics of a run folder against the ground truth of ``gt_spec`` (see the module doc)."""
     from objectfusion.run_folder.read import RunFolder
 
-    run = RunFolder(run_dir).path  # says so when the folder is not a run folder
+    folder = RunFolder(run_dir)  # says so when the folder is not a run folder
+    run = folder.path
     traj = run / "trajectory.txt"
     if not traj.is_file():
         raise DatasetError(f"{traj}: missing; not a run folder written by `objectfusion run`")
@@ -102,14 +102,17 @@ def evaluate_run(run_dir: str | Path, gt_spec: str, dataset_config: DatasetConfi
     dataset = open_dataset(gt_spec, dataset_config)
     result: dict = {"run": str(run), "ground_truth": str(gt_spec)}
     if dataset.has_ground_truth:
-        ts, poses = read_tum_trajectory(traj)
+        ts, poses = folder.trajectory()  # a damaged file is a RunFolderError naming it
         gt_t, gt_T = dataset.ground_truth()
         result.update(evaluate_poses(ts, poses, gt_t, gt_T))
     det_path = run / "detections.jsonl"
     labels = _labels_for(dataset)
     if not det_path.is_file() or labels is None:
         return result
+    folder.detections()  # validates every line (a damaged one is a RunFolderError naming file and line)
     records = sorted(read_jsonl(det_path), key=lambda r: r["frame"])
+    if any(not isinstance(r.get("source_index"), int) for r in records):
+        raise RunFolderError(f"{det_path}: every line needs an integer 'source_index' (the dataset frame)")
     evaluated = records[skip_first:]
     raw = {r["frame"]: [_detection(d) for d in r["raw"]] for r in records}
     fused = {r["frame"]: [_detection(d) for d in r["fused"]] for r in records}
@@ -128,7 +131,10 @@ def evaluate_run(run_dir: str | Path, gt_spec: str, dataset_config: DatasetConfi
         for s in SEGMENTATION_STRATEGIES:
             p = run / "segmentation" / s / f"{r['frame']:06d}.png"
             if p.is_file():
-                matrices[s].add(gt_mask, cv2.imread(str(p), cv2.IMREAD_UNCHANGED))
+                mask = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+                if mask is None or mask.shape != gt_mask.shape:
+                    raise RunFolderError(f"{p}: damaged, expected a {gt_mask.shape[1]}x{gt_mask.shape[0]} class-mask PNG")
+                matrices[s].add(gt_mask, mask)
         if grabcut:
             rgb = dataset[r["frame"]].color
             cls, _ = grabcut_segment(rgb, raw[r["frame"]])

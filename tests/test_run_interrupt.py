@@ -83,6 +83,20 @@ def test_sigint_saves_a_whole_run_folder_and_resume_matches(tmp_path):
     assert len(RunFolder(out).load_map()) == len(RunFolder(ref).load_map())
 
 
+def test_sigterm_saves_and_exits_143(tmp_path):
+    out = tmp_path / "run"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(_cli("--out", str(out), *OPTIONS), cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for(out / "checkpoints" / "000003", proc)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["reason"] == "SIGTERM"
+    assert len(RunFolder(out).trajectory()[1]) == summary["last_frame"] + 1
+
+
 def test_second_sigint_exits_at_once():
     script = (
         "import os, signal, sys, time\n"

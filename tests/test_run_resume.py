@@ -135,3 +135,59 @@ def test_fatal_frame_error_keeps_the_work_and_resume_finishes(scene, config, ref
     ta, pa = read_tum_trajectory(reference / "trajectory.txt")
     tb, pb = read_tum_trajectory(out / "trajectory.txt")
     assert np.abs(pa[:, :3, 3] - pb[:, :3, 3]).max() < 5e-4
+
+
+def test_disk_full_mid_run_is_a_clear_error_and_resumable(scene, config, reference, tmp_path, monkeypatch):
+    import errno
+
+    from objectfusion.run.frame_images import FrameImageWriter
+    from objectfusion.run_folder.read import RunFolderError
+
+    real_write = FrameImageWriter.write
+
+    def full_disk(self, p, color):
+        if p.index == 6:
+            raise OSError(errno.ENOSPC, "No space left on device", str(self.thumbnails / "000006.jpg"))
+        real_write(self, p, color)
+
+    monkeypatch.setattr(FrameImageWriter, "write", full_disk)
+    out = tmp_path / "run"
+    with pytest.raises(RunFolderError, match=r"000006\.jpg: cannot write \(No space left on device\).*--resume"):
+        run(str(scene), out, config)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed" and "No space left" in summary["reason"]
+    monkeypatch.setattr(FrameImageWriter, "write", real_write)
+    done = run(str(scene), out, config, resume=True)
+    assert done.summary["status"] == "complete"
+    _assert_same_outputs(reference, out)
+
+
+def test_unusable_output_folder_is_refused_before_the_run(scene, config, tmp_path):
+    from objectfusion.run_folder.read import RunFolderError
+
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    with pytest.raises(RunFolderError, match="is not a folder|cannot be created"):
+        run(str(scene), a_file / "out", config)
+    with pytest.raises(RunFolderError, match="exists and is not a folder"):
+        run(str(scene), a_file, config)
+    huge = load_run_config(overrides=OVERRIDES + ["output.min_free_mb=1000000000"])
+    with pytest.raises(RunFolderError, match=r"MiB free on its disk.*output\.min_free_mb"):
+        run(str(scene), tmp_path / "out", huge)
+    assert not (tmp_path / "out" / "config.yaml").exists()
+
+
+@pytest.mark.parametrize("damage", ["map.surfels", "trajectory.txt", "objects.json", "detections.jsonl"])
+def test_damaged_run_folder_names_the_file(scene, reference, tmp_path, damage, capsys):
+    from objectfusion.cli import main
+
+    folder = tmp_path / "damaged"
+    shutil.copytree(reference, folder)
+    p = folder / damage
+    p.write_bytes(b"\xff\xfe" + p.read_bytes()[: len(p.read_bytes()) // 3])
+    commands = {"map.surfels": ["export", str(folder), "--format", "ply", "--out", str(tmp_path / "o")],
+                "trajectory.txt": ["eval", "run", str(folder), "--gt", str(scene), "--no-grabcut"],
+                "objects.json": ["export", str(folder), "--format", "ply", "--out", str(tmp_path / "o")],
+                "detections.jsonl": ["eval", "run", str(folder), "--gt", str(scene), "--no-grabcut"]}
+    assert main(commands[damage]) == 2
+    assert damage in capsys.readouterr().err

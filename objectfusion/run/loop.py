@@ -11,6 +11,7 @@ outputs are those of an uninterrupted one.
 
 from __future__ import annotations
 
+import errno
 import logging
 import shutil
 import time
@@ -162,6 +163,9 @@ def run(dataset_spec: str, out_dir: str | Path, config: RunConfig, on_frame: Opt
             status, reason = "interrupted", "SIGINT"
         except DatasetError as exc:  # a bad frame under on_bad_frame: error (raised before the frame is stepped)
             status, reason, error = "failed", str(exc), exc
+        except OSError as exc:  # a write failed: disk full, folder removed or made read-only
+            error = _write_error(exc, out)
+            status, reason = "failed", str(error)
         except BaseException as exc:
             status, reason, error = "failed", f"{type(exc).__name__}: {exc}", exc
         finally:
@@ -177,17 +181,33 @@ def run(dataset_spec: str, out_dir: str | Path, config: RunConfig, on_frame: Opt
             log.error("could not finish the detections in flight or write the checkpoint: %s", exc)
             if error is None:
                 status, reason, error = "failed", f"{type(exc).__name__}: {exc}", exc
-        det_log.close()
-        summary = _write_outputs(out, pipe, dataset, config, progress, base_summary, detector is not None)
-        summary.update(status=status, reason=reason, last_frame=progress.frames_done - 1,
-                       resumed_from=progress.resumed_from)
-        atomic_write_json(out / SUMMARY_FILE, summary)
+        try:
+            det_log.close()
+            summary = _write_outputs(out, pipe, dataset, config, progress, base_summary, detector is not None)
+            summary.update(status=status, reason=reason, last_frame=progress.frames_done - 1,
+                           resumed_from=progress.resumed_from)
+            atomic_write_json(out / SUMMARY_FILE, summary)
+        except OSError as exc:
+            # Nothing more can be saved; the last checkpoint and the files already written stay whole.
+            write_error = _write_error(exc, out)
+            if error is None or isinstance(error, RunFolderError):
+                raise write_error from None
+            log.error("%s", write_error)
+            raise error
     if status == "complete":
         # Nothing left to resume: the checkpoints' disk space goes back.
         shutil.rmtree(checkpoint_root(out), ignore_errors=True)
     if error is not None:
         raise error
     return RunResult(out, summary, pipe)
+
+
+def _write_error(exc: OSError, out: Path) -> RunFolderError:
+    """A failed write as the error a user reads: which file, and why (e.g. no space left on device)."""
+    where = exc.filename or out
+    return RunFolderError(f"{where}: cannot write ({exc.strerror or exc}); the work saved so far is in {out}"
+                          + (" and the run can continue with --resume once there is room" if exc.errno in
+                             (errno.ENOSPC, errno.EDQUOT) else ""))
 
 
 def _load_frame(dataset: Dataset, i: int):
