@@ -255,6 +255,10 @@ def main(argv: list[str] | None = None) -> int:
     except (DatasetError, ConfigError, RunFolderError) as exc:
         print(f"objectfusion {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        # Ctrl-C outside a run's frame loop (e.g. while a model loads): nothing to save yet.
+        print(f"objectfusion {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

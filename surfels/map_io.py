@@ -53,6 +53,10 @@ _FIELD_DOC = {
 }
 
 
+_FINITE_FIELDS = ("position", "normal", "radius", "confidence")
+"""Core fields every surfel has finite values in (the engine never writes NaN there)."""
+
+
 class MapFormatError(ValueError):
     """A file is not a surfel map of a version this code reads."""
 
@@ -173,6 +177,9 @@ def _load_map(path: Path, device) -> SurfelMap:
             expect = (n,) if width is None else (n, width)
             if a.shape != expect or str(a.dtype) != _dtype_name(dtype):
                 raise MapFormatError(f"{path}: field {name!r} is {a.shape} {a.dtype}, expected {expect} {_dtype_name(dtype)}")
+            if name in _FINITE_FIELDS and not np.isfinite(a).all():
+                raise MapFormatError(f"{path}: field {name!r} holds non-finite values (NaN or infinity); "
+                                     "expected finite numbers (a damaged map)")
             arrays[name] = torch.from_numpy(np.ascontiguousarray(a))
         m = SurfelMap(max(n, 1), device)
         channels = {}

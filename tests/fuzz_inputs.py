@@ -274,8 +274,37 @@ def _mut_jsonl_line(data, rng, path):
     return b"\n".join(lines)
 
 
+def _mut_npz_arrays(data, rng, path):
+    """A well-formed archive whose arrays are wrong: another dtype, shape, NaN/inf, or one missing."""
+    import io
+    import zipfile
+
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (ValueError, OSError, zipfile.BadZipFile, EOFError):
+        return _mut_flip(data, rng, path)
+    names = [k for k in arrays if arrays[k].dtype.kind in "fiub"] or list(arrays)
+    k = names[int(rng.integers(0, len(names)))]
+    a = arrays[k]
+    how = int(rng.integers(0, 4))
+    if how == 0:
+        arrays[k] = a.astype(np.float64 if a.dtype != np.float64 else np.int16)
+    elif how == 1:
+        arrays[k] = a.reshape(-1)[: max(0, a.size - 1)]
+    elif how == 2 and a.dtype.kind == "f" and a.size:
+        b = a.copy()
+        b.reshape(-1)[int(rng.integers(0, b.size))] = [np.nan, np.inf, -np.inf][int(rng.integers(0, 3))]
+        arrays[k] = b
+    else:
+        del arrays[k]
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
 BYTE_MUTATIONS = [_mut_empty, _mut_truncate, _mut_random, _mut_flip, _mut_non_utf8, _mut_nan, _mut_json_type,
-                  _mut_image, _mut_jsonl_line]
+                  _mut_image, _mut_jsonl_line, _mut_npz_arrays]
 PATH_MUTATIONS = ["directory", "symlink_loop", "missing"]
 
 

@@ -122,12 +122,15 @@ def run(dataset_spec: str, out_dir: str | Path, config: RunConfig, on_frame: Opt
             seg.write(p, colors.pop(p.index, None))
 
     def checkpoint() -> None:
+        t = time.perf_counter()
         det_log.sync()
         state = {"pipeline": pipe.state_dict(),
                  "loop": {"frames_done": progress.frames_done, "seconds": progress.seconds,
                           "skipped": [[int(i), str(e)] for i, e in dataset.skipped],
                           "detections_bytes": det_log.offset, "detections_lines": det_log.lines}}
         write_checkpoint(out, progress.frames_done, identity, state, pipe.slam.map, keep=config.checkpoint.keep)
+        # (after the state was taken: a resumed run's summary lacks the checkpoint times of its past)
+        pipe.timings["checkpoint_ms"].append((time.perf_counter() - t) * 1e3)
 
     status, reason, error, consistent = "complete", "", None, True
     every = config.checkpoint.every_frames
