@@ -34,3 +34,16 @@ def test_damaged_map_surfels_gives_the_named_error(tmp_path, damage):
     p.write_bytes(data[: len(data) // 2] if damage is None else damage)
     with pytest.raises(RunFolderError, match=r"map\.surfels"):
         RunFolder(tmp_path).load_map()
+
+
+def test_a_torn_last_line_of_detections_is_left_out_but_a_bad_middle_line_is_named(tmp_path):
+    from fuzz_inputs import make_run
+
+    make_run(tmp_path)
+    p = tmp_path / "detections.jsonl"
+    whole = p.read_text()
+    p.write_text(whole + whole[: len(whole) // 2])  # killed while writing the second line
+    assert [d.frame for d in RunFolder(tmp_path).detections()] == [0]
+    p.write_text(whole[: len(whole) // 2] + "\n" + whole)
+    with pytest.raises(RunFolderError, match=r"detections\.jsonl:1: not valid JSON"):
+        RunFolder(tmp_path).detections()

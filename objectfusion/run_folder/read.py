@@ -7,6 +7,7 @@ writes; viewer, export and eval read through this module only.
 from __future__ import annotations
 
 import json
+import logging
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +22,8 @@ from objectfusion.run_folder.layout import (
     SEMANTIC_INSTANCE_CHANNEL, SUMMARY_FILE, THUMBNAILS_DIR, TRAJECTORY_FILE,
 )
 
+
+log = logging.getLogger(__name__)
 
 _FRAME_PNG = re.compile(r"^(\d+)\.png$")
 _FRAME_JPG = re.compile(r"^(\d+)\.(jpg|jpeg|png)$")
@@ -376,7 +379,7 @@ class RunFolder:
         if not p.is_file():
             return []
         out = []
-        for lineno, line in enumerate(_read_text(p, "JSON lines").splitlines(), start=1):
+        for lineno, line in enumerate(_complete_lines(_read_text(p, "JSON lines"), p), start=1):
             line = line.strip()
             if not line:
                 continue
@@ -418,13 +421,30 @@ class RunFolder:
         return _frame_files(self.path / THUMBNAILS_DIR, _FRAME_JPG)
 
 
+def _complete_lines(text: str, path: Path) -> list[str]:
+    """The lines of a JSON-lines stream, without a last line torn by a killed writer (no newline
+    and not valid JSON; logged). Every line the writer finished ends with a newline."""
+    lines = text.split("\n")
+    tail = lines.pop()  # "" when the file ends with a newline
+    if tail.strip():
+        try:
+            json.loads(tail)
+            lines.append(tail)
+        except (json.JSONDecodeError, RecursionError):
+            log.warning("%s: ignoring the torn last line %d (the run was killed while writing it)", path, len(lines) + 1)
+    return lines
+
+
 def read_jsonl(path: Path) -> Iterator[dict]:
-    """Records of a JSON-lines file; errors name the file and line."""
-    with open(path) as fh:
-        for lineno, line in enumerate(fh, start=1):
-            if not line.strip():
-                continue
-            try:
-                yield json.loads(line)
-            except json.JSONDecodeError as exc:
-                raise ValueError(f"{path}:{lineno}: invalid JSON ({exc.msg})") from None
+    """Records of a JSON-lines file; errors name the file and line (a torn last line is left out)."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: expected UTF-8 JSON lines (byte 0x{exc.object[exc.start]:02x} at offset {exc.start})") from None
+    for lineno, line in enumerate(_complete_lines(text, path), start=1):
+        if not line.strip():
+            continue
+        try:
+            yield json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}:{lineno}: invalid JSON ({exc.msg})") from None
