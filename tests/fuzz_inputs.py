@@ -131,7 +131,8 @@ def make_config(folder: Path) -> None:
 
 
 def read_config(folder: Path) -> None:
-    load_run_config([folder / "run.yaml"])
+    cfg = load_run_config([folder / "run.yaml"])
+    _sane(cfg.slam.tracking.icp_weight, folder / "run.yaml", "slam.tracking.icp_weight")
 
 
 def make_replay(folder: Path) -> None:
@@ -227,7 +228,7 @@ def _mut_nan(data, rng, path):
     if not nums:
         return data + b" nan"
     m = nums[int(rng.integers(0, len(nums)))]
-    bad = [b"nan", b"inf", b"-inf", b"1e999", b"NaN", b"Infinity"][int(rng.integers(0, 6))]
+    bad = [b"nan", b"inf", b"-inf", b"1e999", b"NaN", b"Infinity", b".nan", b".inf"][int(rng.integers(0, 8))]
     return data[: m.start()] + bad + data[m.end():]
 
 

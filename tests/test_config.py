@@ -95,3 +95,13 @@ def test_every_parameter_is_documented_and_default_yaml_is_current():
 @pytest.mark.parametrize("preset", sorted(p.name for p in (REPO / "configs").glob("*.yaml")))
 def test_every_shipped_preset_loads(preset):
     load_run_config([REPO / "configs" / preset])
+
+
+@pytest.mark.parametrize("text", [".nan", ".inf", "-.inf", "1.0e+999"])
+def test_non_finite_floats_are_refused_naming_the_key(tmp_path, text):
+    from objectfusion.config import ConfigError, load_run_config
+
+    p = tmp_path / "c.yaml"
+    p.write_text(f"slam:\n  tracking:\n    icp_weight: {text}\n")
+    with pytest.raises(ConfigError, match=r"slam\.tracking\.icp_weight: expected a finite float"):
+        load_run_config([p])
