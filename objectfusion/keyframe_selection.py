@@ -91,6 +91,11 @@ class FrameSelector:
             return True
         return view_overlap(depth, T_wc, self._last.pose, self.intrinsics) < c.keyframe_overlap
 
+    @property
+    def last(self) -> Optional[_Processed]:
+        """The last frame taken (index, 4x4 T_wc), or None before the first."""
+        return self._last
+
     def accept(self, frame_index: int, T_wc: np.ndarray) -> None:
         """Record that frame ``frame_index`` went to the semantic stage."""
         self._last = _Processed(int(frame_index), np.array(T_wc, dtype=np.float64))

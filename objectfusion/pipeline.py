@@ -40,7 +40,10 @@ from objectfusion.labelling.segmentation import segment_render
 from objectfusion.keyframe_selection import FrameSelector
 from objectfusion.semantic_worker import SemanticJob, SemanticResult, SemanticWorker
 from objectfusion.targets.boxes import Box
-from objectfusion.targets.target_map import GlobalTargetMap
+from objectfusion.targets.target_map import (GlobalTargetMap, box_from_state, box_state, load_target_map_state,
+                                             target_map_state)
+
+_WORKER_COUNTERS = ("submitted", "dropped_busy")
 
 
 @dataclass
@@ -263,6 +266,68 @@ class ObjectFusionPipeline:
     def dynamic_objects(self) -> list[dict]:
         """objects.json entries of the moving targets (``dynamic: true``, their ``path``)."""
         return self.dynamic_tracks.records() if self.scheduler is not None else []
+
+    @property
+    def frames_in_flight(self) -> set[int]:
+        """Indices of the frames handed to the semantic stage whose results are not applied yet."""
+        return set() if self.worker is None else self.worker.in_flight()
+
+    def flush(self) -> list[ProcessedFrame]:
+        """Wait for the semantic job in flight and apply it, keeping the worker (a checkpoint needs
+        a state with nothing in flight)."""
+        if self.worker is None:
+            return []
+        return [self._fuse(r) for r in self.worker.drain()]
+
+    def state_dict(self) -> dict:
+        """Everything the pipeline carries between frames besides the surfel map: SLAM trajectory,
+        target map, labeller RNG, frame selection, worker counters, class-prior boxes, dynamic
+        paths, target scores, tracking failures, timings. Numpy arrays and plain JSON values only
+        (see :mod:`objectfusion.run.checkpoint`). Call after :meth:`flush`: a job in flight cannot
+        be saved."""
+        if self.frames_in_flight:
+            raise RuntimeError(f"ObjectFusionPipeline.state_dict: frames {sorted(self.frames_in_flight)} are in flight")
+        semantic = None
+        if self.worker is not None:
+            last = self.selector.last
+            semantic = {
+                "worker": {k: int(getattr(self.worker, k)) for k in _WORKER_COUNTERS},
+                "selector_last": None if last is None else {"index": int(last.index), "pose": np.asarray(last.pose)},
+                "prior_boxes": [box_state(b) for b in self.class_prior.boxes],
+                "prior_frame": int(self.class_prior.frame),
+                "dynamic_tracks": self.dynamic_tracks.state_dict(),
+            }
+        return {
+            "slam": self.slam.state_dict(),
+            "targets": target_map_state(self.targets),
+            "labeller_rng": self.labeller.rng.bit_generator.state,
+            "semantic": semantic,
+            "target_scores": [[int(k), float(v)] for k, v in sorted(self._target_scores.items())],
+            "tracking_failures": [[int(i), str(r)] for i, r in self.tracking_failures],
+            "timings": {k: [float(x) for x in v] for k, v in self.timings.items()},
+        }
+
+    def load_state_dict(self, state: dict, surfel_map) -> None:
+        """Restore :meth:`state_dict` and the map saved with it into this (freshly built) pipeline."""
+        self.slam.load_state_dict(state["slam"], surfel_map)
+        load_target_map_state(self.targets, state["targets"])
+        rng = np.random.default_rng()
+        rng.bit_generator.state = state["labeller_rng"]
+        self.labeller.rng = rng
+        semantic = state["semantic"]
+        if (semantic is None) != (self.worker is None):
+            raise ValueError("pipeline state: saved with a different detector setting (none vs a detector)")
+        if semantic is not None:
+            for k in _WORKER_COUNTERS:
+                setattr(self.worker, k, int(semantic["worker"][k]))
+            last = semantic["selector_last"]
+            if last is not None:
+                self.selector.accept(int(last["index"]), np.asarray(last["pose"], dtype=np.float64).reshape(4, 4))
+            self.class_prior.update_boxes([box_from_state(b) for b in semantic["prior_boxes"]], int(semantic["prior_frame"]))
+            self.dynamic_tracks.load_state_dict(semantic["dynamic_tracks"])
+        self._target_scores = {int(k): float(v) for k, v in state["target_scores"]}
+        self.tracking_failures = [(int(i), str(r)) for i, r in state["tracking_failures"]]
+        self.timings = defaultdict(list, {str(k): [float(x) for x in v] for k, v in state["timings"].items()})
 
     def timing_summary(self) -> dict[str, float]:
         """Mean milliseconds per call of each stage."""

@@ -77,6 +77,7 @@ class SemanticWorker:
         self.asynchronous = bool(asynchronous)
         self.submitted = self.dropped_busy = 0
         self._results: list[SemanticResult] = []
+        self._unapplied: set[int] = set()  # frames submitted whose results poll() has not returned
         self._error: Optional[BaseException] = None
         self._lock = threading.Lock()
         self._idle = threading.Event()
@@ -106,6 +107,7 @@ class SemanticWorker:
         if self._closed:
             raise RuntimeError("SemanticWorker.submit after close()")
         if not self.asynchronous:
+            self._unapplied.add(job.index)
             self._results.append(self._run(job))
             self.submitted += 1
             return True
@@ -113,6 +115,7 @@ class SemanticWorker:
             self.dropped_busy += 1
             return False
         self._idle.clear()
+        self._unapplied.add(job.index)
         self._job = job
         self.submitted += 1
         self._wake.set()
@@ -141,9 +144,15 @@ class SemanticWorker:
         with self._lock:
             out, self._results = self._results, []
             error, self._error = self._error, None
+        self._unapplied.difference_update(r.job.index for r in out)
         if error is not None:
+            self._unapplied.clear()
             raise RuntimeError("the semantic stage failed on the worker thread") from error
         return out
+
+    def in_flight(self) -> set[int]:
+        """Indices of the frames submitted whose results :meth:`poll` has not returned yet."""
+        return set(self._unapplied)
 
     def drain(self) -> list[SemanticResult]:
         """Wait for the job in flight, then return every finished result."""

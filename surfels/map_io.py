@@ -29,6 +29,8 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +51,10 @@ _FIELD_DOC = {
     "t0": {"unit": "frame index (creation)", "frame": None},
     "t": {"unit": "frame index (last update)", "frame": None},
 }
+
+
+_FINITE_FIELDS = ("position", "normal", "radius", "confidence")
+"""Core fields every surfel has finite values in (the engine never writes NaN there)."""
 
 
 class MapFormatError(ValueError):
@@ -112,8 +118,13 @@ def save_map(surfel_map: SurfelMap, path: str | Path, metadata: dict | None = No
 def read_header(path: str | Path) -> dict:
     """The JSON header of a map file (validated: format name and version)."""
     path = Path(path)
-    with _open(path) as z:
-        return _header(z, path)
+    try:
+        with _open(path) as z:
+            return _header(z, path)
+    except (MapFormatError, FileNotFoundError):
+        raise
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError, AttributeError) as exc:
+        raise MapFormatError(f"{path}: damaged surfel map ({type(exc).__name__}: {exc})") from None
 
 
 def _open(path: Path):
@@ -144,6 +155,17 @@ def load_map(path: str | Path, device: str | torch.device = "cpu") -> SurfelMap:
 
     The header (with the caller's metadata) is available from :func:`read_header`."""
     path = Path(path)
+    try:
+        return _load_map(path, device)
+    except (MapFormatError, FileNotFoundError):
+        raise
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError, TypeError, AttributeError,
+            OverflowError) as exc:
+        # a damaged archive (bad CRC, truncated member) or a header whose values have the wrong types
+        raise MapFormatError(f"{path}: damaged surfel map ({type(exc).__name__}: {exc})") from None
+
+
+def _load_map(path: Path, device) -> SurfelMap:
     with _open(path) as z:
         header = _header(z, path)
         n = int(header["count"])
@@ -155,6 +177,9 @@ def load_map(path: str | Path, device: str | torch.device = "cpu") -> SurfelMap:
             expect = (n,) if width is None else (n, width)
             if a.shape != expect or str(a.dtype) != _dtype_name(dtype):
                 raise MapFormatError(f"{path}: field {name!r} is {a.shape} {a.dtype}, expected {expect} {_dtype_name(dtype)}")
+            if name in _FINITE_FIELDS and not np.isfinite(a).all():
+                raise MapFormatError(f"{path}: field {name!r} holds non-finite values (NaN or infinity); "
+                                     "expected finite numbers (a damaged map)")
             arrays[name] = torch.from_numpy(np.ascontiguousarray(a))
         m = SurfelMap(max(n, 1), device)
         channels = {}

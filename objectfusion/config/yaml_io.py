@@ -11,6 +11,7 @@ Errors name the dotted key and the expected type, e.g.
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from pathlib import Path
@@ -77,6 +78,9 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{key}: expected float, got {type(value).__name__} {value!r}")
+        if not math.isfinite(value):
+            # no setting means anything with NaN or infinity (YAML's .nan / .inf)
+            raise ConfigError(f"{key}: expected a finite float, got {value!r}")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
@@ -178,9 +182,12 @@ def read_yaml(path: str | Path) -> dict:
     """Read a YAML mapping; errors name the file (and the line for syntax errors)."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: expected a UTF-8 YAML config file, found byte 0x{exc.object[exc.start]:02x} "
+                          f"at offset {exc.start}") from None
     except OSError as exc:
-        raise ConfigError(f"{path}: cannot read config file ({exc.strerror})") from None
+        raise ConfigError(f"{path}: cannot read config file ({exc.strerror or exc})") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:

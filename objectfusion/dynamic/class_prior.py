@@ -85,6 +85,16 @@ class ClassPriorMasker:
     _boxes: list = field(default_factory=list)
     _frame: int = -1
 
+    @property
+    def boxes(self) -> list:
+        """The kept dynamic-class boxes (from frame :attr:`frame`)."""
+        return list(self._boxes)
+
+    @property
+    def frame(self) -> int:
+        """The frame the kept boxes were detected on (-1: none yet)."""
+        return self._frame
+
     def update_boxes(self, boxes, frame_index: int) -> None:
         """Boxes detected on frame ``frame_index`` (replacing the kept ones)."""
         classes = set(self.config.classes)

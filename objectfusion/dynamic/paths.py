@@ -57,6 +57,17 @@ class DynamicTracks:
                 self._class[int(b.target_id)] = (b.label, int(b.class_id), float(b.score))
         return out
 
+    def state_dict(self) -> dict:
+        """The paths and classes seen so far, JSON-safe (checkpoints)."""
+        return {"paths": [[tid, [[t, f, list(p)] for t, f, p in path]] for tid, path in sorted(self._paths.items())],
+                "classes": [[tid, list(c)] for tid, c in sorted(self._class.items())]}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict`."""
+        self._paths = defaultdict(list, {int(tid): [(float(t), int(f), [float(x) for x in p]) for t, f, p in path]
+                                         for tid, path in state["paths"]})
+        self._class = {int(tid): (str(c[0]), int(c[1]), float(c[2])) for tid, c in state["classes"]}
+
     def records(self) -> list[dict]:
         """objects.json entries of the dynamic targets: ``dynamic: true`` and their ``path``
         ([timestamp, frame, x, y, z] per detection, world metres); ``center`` is the last position."""

@@ -45,14 +45,16 @@ class BackgroundWriter:
     def _work(self) -> None:
         while True:
             args = self._queue.get()
-            if args is _STOP:
-                return
-            if self._error is not None:
-                continue  # after a failure the remaining jobs are dropped; the error is reported
             try:
+                if args is _STOP:
+                    return
+                if self._error is not None:
+                    continue  # after a failure the remaining jobs are dropped; the error is reported
                 self._timed(args)
             except BaseException as err:
                 self._error = err
+            finally:
+                self._queue.task_done()
 
     def _raise(self) -> None:
         if self._error is not None:
@@ -68,6 +70,13 @@ class BackgroundWriter:
         t0 = time.perf_counter()
         self._queue.put(args)
         self.wait_ms.append((time.perf_counter() - t0) * 1e3)
+
+    def flush(self) -> None:
+        """Wait until every queued write is on disk (a checkpoint must not count images still in
+        the queue as written); re-raises a write's error."""
+        if self._queue is not None:
+            self._queue.join()
+        self._raise()
 
     def close(self) -> None:
         """Wait for the queued writes and stop the thread; re-raises a write's error."""
