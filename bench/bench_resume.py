@@ -33,7 +33,9 @@ from surfels.trajectory import read_tum_trajectory  # noqa: E402
 
 def cli(scene: Path, out: Path, frames: int, every: int, *extra: str) -> list[str]:
     return [sys.executable, "-m", "objectfusion", "run", str(scene), "--out", str(out), "--detector", "simulated",
-            "--frames", str(frames), "-q", "--set", f"checkpoint.every_frames={every}", *extra]
+            "--frames", str(frames), "-q", "--set", f"checkpoint.every_frames={every}",
+            # reproducible: the semantic stage inline on every n-th frame
+            "--set", "detection.asynchronous=false", "--set", "detection.selection=every_n", *extra]
 
 
 def outputs(folder: Path) -> dict:

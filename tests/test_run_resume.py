@@ -20,6 +20,8 @@ from surfels.trajectory import read_tum_trajectory
 
 FRAMES = 14
 OVERRIDES = ["detection.detector=simulated", "detection.every_n=2", "output.progress=false",
+             # reproducible: the semantic stage inline, on every 2nd frame (not keyframes, not on a thread)
+             "detection.asynchronous=false", "detection.selection=every_n",
              "checkpoint.every_frames=4"]
 
 
