@@ -146,22 +146,47 @@ def run_surfels(frames, K, config=None):
 
     slam = SurfelSLAM(config or SLAMConfig(), K)
     stage: dict[str, float] = {}
-    fails = 0
+    stage_frames: dict[str, int] = {}
+    fails = keyframes = 0
     curve = []  # (frames stepped, surfels): does revisiting the same view grow the map?
+    # The trust decision's evidence (surfels.tracking_quality) over the tracked frames: its
+    # extremes say how far each threshold is from what this dataset produces.
+    evidence = {k: [] for k in ("inlier_ratio", "associated_inlier_fraction", "icp_rmse_m", "rgb_rmse", "min_eigenvalue",
+                                "translation_jump_m", "rotation_jump_deg")}
     t0 = time.perf_counter()
     for i, f in enumerate(frames):
         r = slam.step(f)
         fails += not r.tracking_ok
+        keyframes += bool(r.stats.get("keyframe", False))
         if (i + 1) % 25 == 0 or i + 1 == len(frames):
             curve.append((i + 1, len(slam.map)))
         for k, v in r.stats.items():
             if k.startswith("ms_"):
                 stage[k] = stage.get(k, 0.0) + v
+                stage_frames[k] = stage_frames.get(k, 0) + 1
+        if "track_inlier_ratio" in r.stats:
+            st = r.stats
+            for k in evidence:
+                if k == "associated_inlier_fraction":
+                    if st.get("track_associated", 0) > 0:
+                        evidence[k].append(st["track_inliers"] / st["track_associated"])
+                elif f"track_{k}" in st:
+                    evidence[k].append(float(st[f"track_{k}"]))
     elapsed = time.perf_counter() - t0
     ts, poses = slam.trajectory()
+    ok = slam.tracking_ok
+    ev = slam.events.to_dict()
     extra = {"failures": fails, "surfels": len(slam.map), "surfels_curve": curve,
-             "ms_per_stage": {k: v / len(frames) for k, v in stage.items()}}
-    return ts, poses, elapsed, extra
+             "ms_per_stage": {k: v / len(frames) for k, v in stage.items()},
+             # Per stage: mean ms over the frames that ran it, and the fraction of frames that did.
+             "ms_per_call": {k: stage[k] / stage_frames[k] for k in stage},
+             "fraction_of_frames": {k: stage_frames[k] / len(frames) for k in stage},
+             "keyframes": keyframes, "lost_intervals": ev["lost_intervals"],
+             "relocalisations": [r["frame"] for r in ev["relocalisations"]],
+             "rejected_candidates": ev["rejected_candidates"],
+             "evidence_range": {k: [float(np.nanmin(v)), float(np.nanmax(v))] for k, v in evidence.items() if v}}
+    # Lost / failed frames have no estimate: they are left out of the trajectory (and the ATE).
+    return ts[ok], poses[ok], elapsed, extra
 
 
 def run_open3d(frames, K):
@@ -361,6 +386,13 @@ def main() -> None:
         if r.get("ms_per_stage"):
             st = ", ".join(f"{k[3:]} {v:.1f}" for k, v in r["ms_per_stage"].items())
             print(f"ms per frame, {r['dataset']} {r['method']}: {st}")
+        if r.get("ms_per_call"):
+            st = ", ".join(f"{k[3:]} {v:.1f} ms on {r['fraction_of_frames'][k]:.0%} of frames" for k, v in r["ms_per_call"].items())
+            print(f"ms per call, {r['dataset']} {r['method']}: {st}")
+            print(f"tracking events, {r['dataset']} {r['method']}: failures {r['failures']}, keyframes {r['keyframes']}, "
+                  f"lost {r['lost_intervals']}, relocalised at {r['relocalisations']}, rejected candidates {r['rejected_candidates']}")
+            ev = ", ".join(f"{k} [{a:.4g}, {b:.4g}]" for k, (a, b) in r["evidence_range"].items())
+            print(f"trust evidence range, {r['dataset']} {r['method']}: {ev}")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
 

@@ -208,6 +208,103 @@ slam:
     # (16.6 vs 16.7 mm over 250 frames, measured with EF's 3-level schedule). Frames of at most
     # this width are unaffected.
     max_track_width: 320
+
+  # Thresholds of the per-frame trust decision (each one alone fails a frame).
+  quality:
+    # Check the tracker's evidence at all (False = trust every pose the tracker itself accepts).
+    enabled: true
+    # Minimum fraction of the valid live depth pixels (tracked level) that are ICP inliers, i.e.
+    # that the model explains. On the TUM sample the lowest frame has 0.64 and the synthetic loops
+    # stay above 0.6; exploring new space lowers it gradually (each frame overlaps the last one by
+    # far more than half at hand-held speeds), while an obstacle filling the view or a lost pose
+    # explains little. 0.35 leaves a wide margin to both.
+    min_explained_fraction: 0.35
+    # Minimum fraction of the associated pairs (live points that project onto a rendered surfel)
+    # that pass the distance / normal gates. A correct pose has nearly all of them (TUM sample: >=
+    # 0.85); a wrong one lands on surfels of other surfaces.
+    min_inlier_fraction: 0.5
+    # Maximum point-to-plane RMSE over the inliers, metres. The Kinect's noise at 3 m is about 2
+    # cm (sigma_z = 0.0012 + 0.0019 (z - 0.4)^2, Nguyen et al. 2012) and the TUM sample's frames
+    # stay below 1 cm; inliers are gated at tracking.dist_threshold_m (10 cm), so a wrong pose's
+    # residuals spread over that whole gate (RMSE ~ 3-5 cm).
+    max_icp_rmse_m: 0.025
+    # Maximum photometric RMSE over the inliers, intensity in [0, 1]. Correctly aligned views of
+    # the same surface differ by exposure and noise only (TUM sample: <= 0.06); 0.15 is far beyond
+    # that and below the ~0.2 of unrelated texture.
+    max_rgb_rmse: 0.15
+    # Minimum smallest eigenvalue of the Jacobi-scaled (unit diagonal) 6x6 system; the six
+    # eigenvalues sum to 6, so this is unit-free: 0 means one motion direction is not constrained
+    # by the data at all (a single plane with ICP alone). TUM sample: >= 0.01.
+    min_eigenvalue: 0.001
+    # Maximum translation / rotation of the estimate away from the constant-velocity prediction
+    # (metres, degrees). A hand-held camera at 30 Hz changes its velocity by a few cm and degrees
+    # per frame at most (TUM fr1 sample: < 2 cm, < 2 deg); the tracker's converge basin is about
+    # the 10 cm association gate, so a larger correction is a guess, not an estimate.
+    max_translation_jump_m: 0.15
+    # Maximum translation / rotation of the estimate away from the constant-velocity prediction
+    # (metres, degrees). A hand-held camera at 30 Hz changes its velocity by a few cm and degrees
+    # per frame at most (TUM fr1 sample: < 2 cm, < 2 deg); the tracker's converge basin is about
+    # the 10 cm association gate, so a larger correction is a guess, not an estimate.
+    max_rotation_jump_deg: 15.0
+    # This many consecutive failed frames make the system lost: it stops fusing and tracking from
+    # the last good pose and relocalises every frame instead. One or two failures (a blur, a
+    # dropped depth frame) are bridged by tracking from the last good pose.
+    lost_after: 3
+
+  # When frames become keyframes, and what they store.
+  keyframes:
+    # Keep a keyframe database (needed by relocalisation).
+    enabled: true
+    # A tracked frame becomes a keyframe when its fern dissimilarity to every stored keyframe
+    # exceeds this (fraction of ferns that differ). With the blurred 80x60 thumbnail, a view 2 cm
+    # / 1.5 degrees away differs in 5-10 % of the ferns and unrelated views of one room in 25-40
+    # %: 0.2 stores a keyframe every few tens of centimetres or ~10 degrees of motion.
+    add_dissimilarity: 0.2
+    # Keypoints detected per keyframe (and per relocalising frame).
+    n_features: 500
+
+    # The fern encoder and its database.
+    ferns:
+      # Number of ferns (EF: 500). Each costs one byte per stored keyframe.
+      num_ferns: 500
+      # Thumbnail size the ferns read (pixels; EF encodes an 80x60 thumbnail of 640x480 frames).
+      thumbnail_width: 80
+      # Thumbnail size the ferns read (pixels; EF encodes an 80x60 thumbnail of 640x480 frames).
+      thumbnail_height: 60
+      # Range of the random depth thresholds, metres (EF: 0.8-4 m, the Kinect's useful range; a
+      # pixel without depth reads as 0, i.e. below every threshold).
+      depth_min_m: 0.5
+      # Range of the random depth thresholds, metres (EF: 0.8-4 m, the Kinect's useful range; a
+      # pixel without depth reads as 0, i.e. below every threshold).
+      depth_max_m: 4.0
+      # Gaussian blur of the colour thumbnail, sigma in thumbnail pixels (Glocker et al. blur
+      # their 40x30 thumbnail with sigma 2.5): codes then change smoothly with the view instead of
+      # flipping with every texture edge that moves by a pixel. 0 = no blur.
+      blur_sigma: 2.5
+      # Seed of the random fern positions and thresholds: the same seed gives the same encoder.
+      seed: 0
+
+  # Candidates and verification of relocalisation (active only while lost).
+  relocalisation:
+    # Relocalise when lost (needs the keyframe database for all but the last-pose candidate).
+    enabled: true
+    # Keyframes retrieved per frame by fern similarity (each gives up to two candidates).
+    top_k: 3
+    # Retrieved keyframes whose fern dissimilarity exceeds this are not tried (1 = try all):
+    # unrelated views differ in about 70-80 % of ferns (random views of one room: ~0.75).
+    max_dissimilarity: 0.9
+    # Lowe's ratio test on keypoint matches (best / second-best descriptor distance).
+    ratio: 0.8
+    # PnP-RANSAC inlier reprojection threshold, pixels of the frame's own resolution.
+    pnp_reprojection_px: 4.0
+    # RANSAC iterations of PnP.
+    pnp_iterations: 200
+    # A PnP pose needs at least this many RANSAC inliers (fewer are often chance alignments).
+    pnp_min_inliers: 20
+    # Verification: minimum fraction of the frame's depth that the map explains at the refined
+    # candidate. Stricter than tracking's (tracking_quality.min_explained_fraction): a wrong
+    # relocalisation re-anchors every later frame, so only a clear agreement is accepted.
+    min_explained_fraction: 0.5
   # Where poses come from: "tracking" (frame-to-model ICP + RGB) or "ground_truth" (fuse with
   # frame.gt_pose, e.g. mapping with motion-capture poses; frames without gt_pose fail).
   pose_source: tracking

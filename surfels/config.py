@@ -10,7 +10,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from surfels.keyframes import KeyframeConfig
+from surfels.relocalisation import RelocalisationConfig
 from surfels.tracking import TrackingConfig
+from surfels.tracking_quality import TrackingQualityConfig
 
 
 @dataclass
@@ -117,6 +120,12 @@ class SLAMConfig:
     render: RenderConfig = field(default_factory=RenderConfig)
     # Frame-to-model tracker parameters (its ``init`` field picks the motion model).
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    # Per-frame trust decision on the tracked pose, and when the system counts as lost.
+    quality: TrackingQualityConfig = field(default_factory=TrackingQualityConfig)
+    # Keyframe database (fern codes + keypoints) built from tracked frames, for relocalisation.
+    keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
+    # Relocalisation while lost: candidates from the keyframe database, verified against the map.
+    relocalisation: RelocalisationConfig = field(default_factory=RelocalisationConfig)
     # Where poses come from: "tracking" (frame-to-model ICP + RGB) or "ground_truth" (fuse with
     # frame.gt_pose, e.g. mapping with motion-capture poses; frames without gt_pose fail).
     pose_source: Literal["tracking", "ground_truth"] = "tracking"

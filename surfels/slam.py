@@ -5,12 +5,18 @@ For each frame::
     measurements = preprocess(depth, colour)              # vertex / normal / radius / confidence maps
     model = render(active map, previous pose)             # hole-free prediction (splatted)
     pose, ok = track(depth, colour, model, initial guess) # frame-to-model ICP + RGB
+    ok = ok and trusted(tracker evidence)                 # surfels.tracking_quality
     if ok: fuse(measurements, pose)                       # EF surfel fusion into the active map
     clean(map)                                            # unstable / free-space surfel removal
+    if ok and the view is new: add a keyframe             # surfels.keyframes (ferns + ORB)
 
 The first frame with depth is fused at the identity (or its ground-truth pose, per config). A frame
-with too little valid depth, or whose tracking fails, is reported with ``tracking_ok=False`` and
-not fused; its pose is the tracker's initial guess, so the trajectory has one pose per frame.
+with too little valid depth, or whose pose is not trusted, is reported with ``tracking_ok=False``
+and not fused; its pose is the tracker's initial guess (the trajectory keeps one entry per frame,
+:attr:`SurfelSLAM.tracking_ok` says which were estimated). After ``quality.lost_after`` failures
+in a row the system is *lost*: instead of tracking, every frame tries to relocalise
+(:mod:`surfels.relocalisation`, verified against the map) and continues in the same map once one
+candidate passes. :attr:`SurfelSLAM.events` records failures, lost intervals and relocalisations.
 
 With ``pose_source="ground_truth"`` the tracker is bypassed and every frame is fused at its
 ``gt_pose`` (mapping with known poses, e.g. motion capture; a frame without gt_pose fails).
@@ -32,6 +38,7 @@ from surfels.preprocess import MeasurementBuilder, downsample_frame, fusion_intr
 from surfels.pyramid import level_intrinsics
 from surfels.records import MapRender
 from surfels.render import render_map
+from surfels.tracking_quality import TrackingEvents, TrackingMonitor, assess_tracking
 
 
 @dataclass
@@ -92,6 +99,13 @@ class SurfelSLAM:
         self._good_poses: list[np.ndarray] = []  # poses of fused frames, for the motion model
         self._frame = -1  # counter of frames stepped (the map's time unit)
         self._initialised = False
+        self._monitor = TrackingMonitor(config.quality)
+        self._last_good_step = -1  # step counter of the last fused frame
+        self.keyframes = None
+        if self._tracker is not None and config.keyframes.enabled:
+            from surfels.keyframes import KeyframeDatabase
+
+            self.keyframes = KeyframeDatabase(intrinsics, config.keyframes)
 
     # ------------------------------------------------------------------------------------------
 
@@ -159,6 +173,10 @@ class SurfelSLAM:
         elif not self._initialised:
             use_gt = cfg.initial_pose == "ground_truth" and frame.gt_pose is not None
             pose = np.asarray(frame.gt_pose, dtype=np.float64).copy() if use_gt else np.eye(4)
+        elif self._monitor.lost:
+            t = time.perf_counter()
+            pose, ok, reason, render = self._relocalise(frame, depth_f, color_f, now, stats)
+            stats["ms_relocalise"] = (time.perf_counter() - t) * 1e3
         else:
             t = time.perf_counter()
             render = self.render_active(self._good_poses[-1], self._tracking_render_intrinsics())
@@ -173,8 +191,23 @@ class SurfelSLAM:
                 if isinstance(v, (int, float, bool, str)):
                     stats[f"track_{k}"] = v
             pose, ok, reason = np.asarray(res.T_wc, dtype=np.float64), bool(res.ok), res.reason
+            if ok:
+                # The tracker's own tests are loose; the trust decision reads all of its evidence.
+                reason = assess_tracking(res.stats, cfg.quality)
+                if reason:
+                    ok, pose = False, self._initial_guess()
+            if not ok and self._monitor.recovering:
+                # Just relocalised: the motion model has no velocity yet and the tracker's basin
+                # is narrower than a frame's motion may be, so relocalise again at once.
+                t = time.perf_counter()
+                r_pose, r_ok, _, r_render = self._relocalise(frame, depth_f, color_f, now, stats)
+                stats["ms_relocalise"] = (time.perf_counter() - t) * 1e3
+                if r_ok:
+                    pose, ok, reason, render = r_pose, True, "", r_render
 
         stats["fused"] = stats["new"] = stats["removed"] = 0
+        if self._initialised and not ok:
+            self._monitor.failed(frame.index, reason)
         if ok:
             t = time.perf_counter()
             active = self.active_mask()
@@ -182,11 +215,21 @@ class SurfelSLAM:
             stats["ms_fuse"] = (time.perf_counter() - t) * 1e3
             stats["fused"], stats["new"] = fstats["fused"], fstats["new"]
             self._initialised = True
+            self._monitor.succeeded(frame.index, relocalised="ms_relocalise" in stats)
             self._good_poses.append(pose)
+            self._last_good_step = now
             if now % max(1, cfg.clean_every) == 0:
                 t = time.perf_counter()
                 stats["removed"] = clean_map(self.map, now, cfg.map, cfg.fusion, meas, fstats["index"], pose)
                 stats["ms_clean"] = (time.perf_counter() - t) * 1e3
+            if self.keyframes is not None:
+                t = time.perf_counter()
+                code = self.keyframes.encode(frame.color, frame.depth)
+                stats["keyframe"] = self.keyframes.wants(code)
+                if stats["keyframe"]:
+                    self.keyframes.add(frame.index, pose, frame.color, frame.depth, code)
+                stats["ms_keyframe"] = (time.perf_counter() - t) * 1e3
+        stats["lost"] = self._monitor.lost
 
         self._timestamps.append(float(frame.timestamp))
         self._poses.append(pose)
@@ -196,7 +239,64 @@ class SurfelSLAM:
         stats["ms_total"] = (time.perf_counter() - t_start) * 1e3
         return FrameResult(pose=pose, tracking_ok=ok, reason=reason, stats=stats, render=render)
 
+    def _relocalise(self, frame: RGBDFrame, depth_f: np.ndarray, color_f: np.ndarray, now: int, stats: dict):
+        """(pose, ok, reason, render) of a lost frame: the first relocalisation candidate
+        (:mod:`surfels.relocalisation`) that passes verification, i.e. tracks against the whole
+        map rendered at the candidate pose and passes the trust tests. On success the motion
+        model restarts from the new pose and the surfels the frame sees become active again."""
+        from surfels.keyframes import gray_image
+        from surfels.relocalisation import relocalisation_candidates
+
+        cfg = self.config
+        last = self._good_poses[-1]
+        if not cfg.relocalisation.enabled:
+            return last.copy(), False, "lost", None
+        retrieved, uv, desc = [], np.zeros((0, 2), np.float32), np.zeros((0, 32), np.uint8)
+        db = self.keyframes
+        if db is not None and len(db):
+            retrieved = db.nearest(db.encode(frame.color, frame.depth), cfg.relocalisation.top_k)
+            uv, desc = db.extractor.extract(gray_image(frame.color))
+        extractor = db.extractor if db is not None else None
+        cands = relocalisation_candidates(retrieved, uv, desc, extractor, self.intrinsics, cfg.relocalisation, last)
+        rc, K_r = cfg.render, self._tracking_render_intrinsics()
+        thr = cfg.map.confidence_threshold if rc.stable_first else None
+        stats["reloc_candidates"] = len(cands)
+        for c in cands:
+            render = render_map(self.map, c.T_wc, K_r, splat_max=rc.splat_max, stable_confidence=thr)
+            if self._track_level:
+                res = self._tracker.track(depth_f, color_f, render, c.T_wc, level=self._track_level)
+            else:
+                res = self._tracker.track(frame.depth, frame.color, render, c.T_wc)
+            why = res.reason or assess_tracking(res.stats, cfg.quality)
+            if not why and res.stats["inlier_ratio"] < cfg.relocalisation.min_explained_fraction:
+                why = "little depth explained"
+            if why:
+                self._monitor.events.rejected_candidates += 1
+                continue
+            pose = np.asarray(res.T_wc, dtype=np.float64)
+            self._monitor.relocalised(frame.index, {
+                "source": c.source, "keyframe": c.keyframe, "pnp_inliers": c.pnp_inliers,
+                "fern_dissimilarity": c.fern_dissimilarity, "explained_fraction": res.stats["inlier_ratio"],
+                "icp_rmse_m": res.stats["icp_rmse_m"],
+            })
+            if self._last_good_step != now - 1:
+                self._good_poses = []  # no velocity across the gap: the motion model restarts here
+            seen = render.index[render.index >= 0]
+            self.map.t[seen] = now  # revisited surfels are active again (fusion merges into them)
+            return pose, True, "", render
+        return last.copy(), False, "lost", None
+
     # ------------------------------------------------------------------------------------------
+
+    @property
+    def events(self) -> TrackingEvents:
+        """Failures, lost intervals and relocalisations so far (frame numbers = ``RGBDFrame.index``)."""
+        return self._monitor.events
+
+    @property
+    def lost(self) -> bool:
+        """Whether the system is lost now (not fusing; relocalising every frame)."""
+        return self._monitor.lost
 
     def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
         """(timestamps (F,) float64 seconds, poses (F, 4, 4) float64 T_wc), one per stepped frame."""

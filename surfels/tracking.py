@@ -171,8 +171,10 @@ class TrackingResult:
     ok: whether the pose is trustworthy (fuse the frame only when True).
     reason: "" when ok, else one of "no depth", "no model", "too few inliers", "singular system",
         "implausible jump".
-    stats: inliers, inlier_ratio, icp_rmse_m, rgb_rmse, rgb_pixels, iterations, condition_number,
-        translation_jump_m, rotation_jump_deg, ms, T_wc_estimate.
+    stats: inliers, inlier_ratio (inliers / live depth pixels), associated (live points that
+        projected onto a rendered surfel), icp_rmse_m, rgb_rmse, rgb_pixels, iterations,
+        condition_number, min_eigenvalue (of the Jacobi-scaled system), translation_jump_m,
+        rotation_jump_deg, ms, T_wc_estimate.
     """
 
     T_wc: np.ndarray
@@ -446,7 +448,9 @@ class FrameToModelTracker:
         cos_thr = math.cos(math.radians(cfg.normal_threshold_deg))
         inlier = ((diff * diff).sum(0) < cfg.dist_threshold_m**2) & (((Rl @ live.normal) * n).sum(0) > cos_thr)
         n_in = int(inlier.sum())
-        stats = {"inliers": n_in}
+        # Points that landed on a rendered surfel at all (inliers or not): the denominator of the
+        # inlier fraction the failure test (surfels.tracking_quality) reads.
+        stats = {"inliers": n_in, "associated": (Q[0] < 0.5 * _FAR).sum()}
         if n_in < 6:
             return None, None, stats
 
@@ -487,7 +491,8 @@ class FrameToModelTracker:
     @staticmethod
     def _final_stats(last: dict) -> dict:
         """Floats of the last linearisation's statistics (RMSEs over its inliers)."""
-        out = {"inliers": last.get("inliers", 0), "rgb_pixels": last.get("rgb_pixels", 0)}
+        out = {"inliers": last.get("inliers", 0), "rgb_pixels": last.get("rgb_pixels", 0),
+               "associated": int(last.get("associated", 0))}
         out["icp_rmse_m"] = math.sqrt(float(last["icp_sq_sum"]) / out["inliers"]) if "icp_sq_sum" in last else float("nan")
         out["rgb_rmse"] = math.sqrt(float(last["rgb_sq_sum"]) / out["rgb_pixels"]) if "rgb_sq_sum" in last else float("nan")
         return out
@@ -569,8 +574,10 @@ class FrameToModelTracker:
             "icp_rmse_m": last["icp_rmse_m"],
             "rgb_rmse": last["rgb_rmse"],
             "rgb_pixels": last["rgb_pixels"],
+            "associated": last["associated"],
             "iterations": iterations,
             "condition_number": self._condition_number(H),
+            "min_eigenvalue": self._min_eigenvalue(H),
             "translation_jump_m": float(np.linalg.norm(delta[:3, 3])),
             "rotation_jump_deg": rotation_angle_deg(delta[:3, :3]),
         }
@@ -602,6 +609,15 @@ class FrameToModelTracker:
         inv = np.where(keep, 1.0 / np.where(keep, evals, 1.0), 0.0)
         xs = -(evecs * inv) @ (evecs.T @ (D * g))
         return D * xs
+
+    def _min_eigenvalue(self, H: np.ndarray | None) -> float:
+        """Smallest eigenvalue of the Jacobi-scaled 6x6 system (unit diagonal, so the eigenvalues
+        sum to 6): 1 when the six directions are constrained independently, 0 when one is not
+        constrained at all. Unit-free, unlike the raw system's eigenvalues (m^-2 vs rad^-2)."""
+        if H is None:
+            return 0.0
+        Hs, _ = self._jacobi_scaled(H)
+        return float(max(np.linalg.eigvalsh(Hs)[0], 0.0))
 
     def _condition_number(self, H: np.ndarray | None) -> float:
         if H is None:

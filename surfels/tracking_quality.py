@@ -1,0 +1,179 @@
+"""Per-frame trust decision on a tracked pose, and the lost / relocalised bookkeeping of a run.
+
+The frame-to-model tracker (:mod:`surfels.tracking`) already refuses a pose when it has almost no
+data (too few inliers, a singular system, a huge jump). Those tests are loose on purpose: they are
+the tracker's last line of defence. A pose can pass all of them and still be wrong, e.g. when a
+person fills half of the view and ICP slides along them, or when the camera teleports and ICP
+settles in a local minimum on a similar-looking wall. :func:`assess_tracking` reads the tracker's
+own evidence at the converged pose and decides whether the frame may be fused:
+
+- the fraction of the live depth that the model explains (ICP inliers / valid live pixels): an
+  obstacle or a view of unmapped space explains little;
+- the inlier fraction among the associated pairs (inliers / live points that landed on a rendered
+  surfel): a misaligned pose lands on surfels that do not agree with the live surface;
+- the final point-to-plane RMSE over the inliers and the photometric RMSE (a wrong pose that
+  happens to fit the geometry, e.g. along a plane, does not fit the texture);
+- the conditioning of the 6x6 system (its smallest Jacobi-scaled eigenvalue);
+- the jump of the estimate against the constant-velocity prediction (the tracker's initial guess).
+
+:class:`TrackingMonitor` turns the per-frame decisions into a run's record
+(:class:`TrackingEvents`): failed frames, lost intervals (``lost_after`` consecutive failures) and
+relocalisations, all with frame numbers, for a run summary.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+
+@dataclass
+class TrackingQualityConfig:
+    """Thresholds of the per-frame trust decision (each one alone fails a frame)."""
+
+    # Check the tracker's evidence at all (False = trust every pose the tracker itself accepts).
+    enabled: bool = True
+    # Minimum fraction of the valid live depth pixels (tracked level) that are ICP inliers, i.e.
+    # that the model explains. On the TUM sample the lowest frame has 0.64 and the synthetic loops
+    # stay above 0.6; exploring new space lowers it gradually (each frame overlaps the last one
+    # by far more than half at hand-held speeds), while an obstacle filling the view or a lost
+    # pose explains little. 0.35 leaves a wide margin to both.
+    min_explained_fraction: float = 0.35
+    # Minimum fraction of the associated pairs (live points that project onto a rendered surfel)
+    # that pass the distance / normal gates. A correct pose has nearly all of them (TUM sample:
+    # >= 0.85); a wrong one lands on surfels of other surfaces.
+    min_inlier_fraction: float = 0.5
+    # Maximum point-to-plane RMSE over the inliers, metres. The Kinect's noise at 3 m is about
+    # 2 cm (sigma_z = 0.0012 + 0.0019 (z - 0.4)^2, Nguyen et al. 2012) and the TUM sample's frames
+    # stay below 1 cm; inliers are gated at tracking.dist_threshold_m (10 cm), so a wrong pose's
+    # residuals spread over that whole gate (RMSE ~ 3-5 cm).
+    max_icp_rmse_m: float = 0.025
+    # Maximum photometric RMSE over the inliers, intensity in [0, 1]. Correctly aligned views of
+    # the same surface differ by exposure and noise only (TUM sample: <= 0.06); 0.15 is far
+    # beyond that and below the ~0.2 of unrelated texture.
+    max_rgb_rmse: float = 0.15
+    # Minimum smallest eigenvalue of the Jacobi-scaled (unit diagonal) 6x6 system; the six
+    # eigenvalues sum to 6, so this is unit-free: 0 means one motion direction is not
+    # constrained by the data at all (a single plane with ICP alone). TUM sample: >= 0.01.
+    min_eigenvalue: float = 1.0e-3
+    # Maximum translation / rotation of the estimate away from the constant-velocity prediction
+    # (metres, degrees). A hand-held camera at 30 Hz changes its velocity by a few cm and
+    # degrees per frame at most (TUM fr1 sample: < 2 cm, < 2 deg); the tracker's converge basin
+    # is about the 10 cm association gate, so a larger correction is a guess, not an estimate.
+    max_translation_jump_m: float = 0.15
+    max_rotation_jump_deg: float = 15.0
+    # This many consecutive failed frames make the system lost: it stops fusing and tracking from
+    # the last good pose and relocalises every frame instead. One or two failures (a blur, a
+    # dropped depth frame) are bridged by tracking from the last good pose.
+    lost_after: int = 3
+
+    def __post_init__(self) -> None:
+        if self.lost_after < 1:
+            raise ValueError(f"TrackingQualityConfig.lost_after must be >= 1, got {self.lost_after}")
+        for name in ("min_explained_fraction", "min_inlier_fraction"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"TrackingQualityConfig.{name} must be in [0, 1], got {v}")
+
+
+def assess_tracking(stats: dict, config: TrackingQualityConfig) -> str:
+    """The reason a tracked pose is not to be trusted, or "" when it is.
+
+    stats: the tracker's ``TrackingResult.stats`` of a pose the tracker accepted (inliers,
+    inlier_ratio, associated, icp_rmse_m, rgb_rmse, min_eigenvalue, translation_jump_m,
+    rotation_jump_deg). A statistic that is missing or NaN (e.g. no RGB term) is not tested.
+    """
+    if not config.enabled:
+        return ""
+
+    def val(key: str) -> float:
+        v = stats.get(key)
+        return float("nan") if v is None else float(v)
+
+    explained = val("inlier_ratio")
+    if explained < config.min_explained_fraction:
+        return "little depth explained"
+    assoc = val("associated")
+    if assoc > 0 and val("inliers") / assoc < config.min_inlier_fraction:
+        return "few inliers among associations"
+    if val("icp_rmse_m") > config.max_icp_rmse_m:
+        return "high icp residual"
+    if val("rgb_rmse") > config.max_rgb_rmse:
+        return "high photometric residual"
+    if val("min_eigenvalue") < config.min_eigenvalue:
+        return "ill-conditioned"
+    if val("translation_jump_m") > config.max_translation_jump_m or val("rotation_jump_deg") > config.max_rotation_jump_deg:
+        return "jump from motion model"
+    return ""
+
+
+@dataclass
+class TrackingEvents:
+    """A run's record of tracking trouble, frame numbers being the SLAM's step counter (0-based).
+
+    failures: (frame, reason) of every frame that was not fused because its pose was not trusted
+        (including the frames while lost).
+    lost_intervals: [first, last] frames of each period the system was lost (``last`` is None
+        while it still is).
+    relocalisations: one dict per accepted relocalisation: frame, source ("keyframe" /
+        "pnp" / "last pose"), keyframe (its frame number, -1 for the last pose), the verification
+        statistics.
+    rejected_candidates: how many relocalisation candidates failed verification.
+    """
+
+    failures: list[tuple[int, str]] = field(default_factory=list)
+    lost_intervals: list[list] = field(default_factory=list)
+    relocalisations: list[dict] = field(default_factory=list)
+    rejected_candidates: int = 0
+
+    def to_dict(self) -> dict:
+        """JSON-ready: the record as a summary.json would hold it."""
+        d = asdict(self)
+        d["failures"] = [{"frame": int(f), "reason": r} for f, r in self.failures]
+        d["relocalisations"] = [
+            {k: (float(v) if isinstance(v, float) and math.isfinite(v) else v) for k, v in r.items()} for r in self.relocalisations
+        ]
+        return d
+
+
+class TrackingMonitor:
+    """Counts consecutive failures and says when the system is lost; records :class:`TrackingEvents`.
+
+    Frame numbers are whatever the caller passes (SurfelSLAM passes ``RGBDFrame.index``).
+    """
+
+    def __init__(self, config: TrackingQualityConfig) -> None:
+        self.config = config
+        self.events = TrackingEvents()
+        self.consecutive_failures = 0
+        self.lost = False
+        # Relocalised, and no frame tracked since (the caller relocalises again on a failure).
+        self.recovering = False
+        self._first_failure = -1
+        self._last_failure = -1
+
+    def failed(self, frame: int, reason: str) -> None:
+        """Frame ``frame`` was not fused because of ``reason``."""
+        self.events.failures.append((int(frame), reason))
+        if self.consecutive_failures == 0:
+            self._first_failure = int(frame)
+        self._last_failure = int(frame)
+        self.consecutive_failures += 1
+        if not self.lost and self.consecutive_failures >= self.config.lost_after:
+            self.lost = True
+            # Lost since the first of the failures in a row: none of them was estimated.
+            self.events.lost_intervals.append([self._first_failure, None])
+
+    def succeeded(self, frame: int, relocalised: bool = False) -> None:
+        """Frame ``frame`` was tracked (or, with ``relocalised``, relocalised) and fused."""
+        self.consecutive_failures = 0
+        if not relocalised:
+            self.recovering = False
+        if self.lost:
+            self.lost = False
+            self.events.lost_intervals[-1][1] = self._last_failure
+
+    def relocalised(self, frame: int, record: dict) -> None:
+        """Frame ``frame`` was relocalised: recovering until a frame is tracked again."""
+        self.events.relocalisations.append({"frame": int(frame), **record})
+        self.recovering = True
