@@ -144,6 +144,9 @@ def run(dataset_spec: str, out_dir: str | Path, config: RunConfig,
         "fps": n / elapsed if elapsed > 0 else 0.0,
         "tracking_failures": len(pipe.tracking_failures),
         "tracking_failure_frames": [{"index": i, "reason": r} for i, r in pipe.tracking_failures],
+        # Failures, lost intervals, relocalisations (accepted, with their source) and rejected
+        # relocalisation candidates, frame numbers as in tracking_failure_frames.
+        "tracking_events": pipe.slam.events.to_dict(),
         "surfels": len(pipe.slam.map),
         "intrinsics": dataset.intrinsics.to_dict(),
         "detector": config.detection.detector if detector is not None else "none",

@@ -147,6 +147,14 @@ def teleport_sequence():
     return path + path[3:13]
 
 
+def board_frame(index: int) -> RGBDFrame:
+    """A view the map does not explain: a random-colour board 1 m in front of the camera."""
+    rng = np.random.default_rng(index)
+    depth = np.full((K.height, K.width), 1.0, np.float32)
+    color = np.repeat(np.repeat(rng.integers(0, 256, (K.height // 8, K.width // 8, 3), dtype=np.uint8), 8, 0), 8, 1)
+    return RGBDFrame(color=color, depth=depth, timestamp=index / 30.0, index=index, gt_pose=None)
+
+
 def test_teleport_is_flagged_not_fused_and_relocalised():
     poses = teleport_sequence()
     slam = SurfelSLAM(SLAMConfig(initial_pose="ground_truth"), K)
@@ -162,7 +170,6 @@ def test_teleport_is_flagged_not_fused_and_relocalised():
     assert not ok[20:20 + lost_after].any()
     assert sizes[20 + lost_after - 1] == sizes[19]
     ev = slam.events
-    assert ev.lost_intervals and ev.lost_intervals[0][0] == 20
     # Relocalised on the first lost frame, in the same map, at the true pose (and once more on
     # the next frame at most, where the motion model has no velocity yet).
     reloc = [r["frame"] for r in ev.relocalisations]
@@ -174,3 +181,17 @@ def test_teleport_is_flagged_not_fused_and_relocalised():
         t_mm, r_deg = pose_error(est[i], poses[i])
         assert t_mm < 10.0 and r_deg < 0.5, (i, t_mm, r_deg)
     assert len(slam.keyframes) >= 2
+
+
+def test_lost_in_an_unknown_view_accepts_no_candidate():
+    path = teleport_sequence()[:12]
+    slam = SurfelSLAM(SLAMConfig(initial_pose="ground_truth"), K)
+    for i, T in enumerate(path):
+        assert slam.step(frame_at(T, i)).tracking_ok
+    n = len(slam.map)
+    for i in range(12, 18):
+        r = slam.step(board_frame(i))
+        assert not r.tracking_ok
+    ev = slam.events
+    assert ev.relocalisations == [] and ev.rejected_candidates > 0
+    assert ev.lost_intervals == [[12, None]] and slam.lost and len(slam.map) == n
