@@ -213,38 +213,44 @@ slam:
   quality:
     # Check the tracker's evidence at all (False = trust every pose the tracker itself accepts).
     enabled: true
-    # Minimum fraction of the valid live depth pixels (tracked level) that are ICP inliers, i.e.
-    # that the model explains. On the TUM sample the lowest frame has 0.64 and the synthetic loops
-    # stay above 0.6; exploring new space lowers it gradually (each frame overlaps the last one by
-    # far more than half at hand-held speeds), while an obstacle filling the view or a lost pose
-    # explains little. 0.35 leaves a wide margin to both.
-    min_explained_fraction: 0.35
-    # Minimum fraction of the associated pairs (live points that project onto a rendered surfel)
-    # that pass the distance / normal gates. A correct pose has nearly all of them (TUM sample: >=
-    # 0.85); a wrong one lands on surfels of other surfaces.
-    min_inlier_fraction: 0.5
-    # Maximum point-to-plane RMSE over the inliers, metres. The Kinect's noise at 3 m is about 2
-    # cm (sigma_z = 0.0012 + 0.0019 (z - 0.4)^2, Nguyen et al. 2012) and the TUM sample's frames
-    # stay below 1 cm; inliers are gated at tracking.dist_threshold_m (10 cm), so a wrong pose's
-    # residuals spread over that whole gate (RMSE ~ 3-5 cm).
-    max_icp_rmse_m: 0.025
-    # Maximum photometric RMSE over the inliers, intensity in [0, 1]. Correctly aligned views of
-    # the same surface differ by exposure and noise only (TUM sample: <= 0.06); 0.15 is far beyond
-    # that and below the ~0.2 of unrelated texture.
-    max_rgb_rmse: 0.15
+    # Trusted frames whose statistics form the reference (median) of the relative tests.
+    reference_window: 30
+    # Fail when the fraction of the valid live depth explained by the model (ICP inliers / live
+    # depth pixels) falls below this multiple of the reference: exploring new space lowers it by a
+    # few percent per frame at hand-held speeds, an obstacle filling the view or a wrong pose
+    # (teleport test: 0.25 against 0.75) halves it at once.
+    min_relative_explained: 0.5
+    # Absolute floor of the explained fraction (whatever the history).
+    min_explained_fraction: 0.15
+    # Fail when the inlier fraction among the associated pairs (live points that project onto a
+    # rendered surfel and pass the distance / normal gates) falls below this multiple of the
+    # reference: a wrong pose lands on surfels of other surfaces.
+    min_relative_inlier_fraction: 0.6
+    # Absolute floor of the inlier fraction among associations.
+    min_inlier_fraction: 0.2
+    # Fail when the point-to-plane RMSE over the inliers exceeds this multiple of the reference.
+    max_relative_icp_rmse: 3.0
+    # Absolute bound on the point-to-plane RMSE, metres: inliers are gated at
+    # tracking.dist_threshold_m (10 cm), a wrong pose's residuals spread over that gate; the
+    # Kinect's noise at 3-4 m is 2-3 cm (sigma_z = 0.0012 + 0.0019 (z - 0.4)^2, Nguyen et al.).
+    max_icp_rmse_m: 0.03
+    # Fail when the photometric RMSE over the inliers exceeds this multiple of the reference
+    # (teleport test: 0.16 against 0.045; an aligned view differs by exposure and noise only).
+    max_relative_rgb_rmse: 2.5
     # Minimum smallest eigenvalue of the Jacobi-scaled (unit diagonal) 6x6 system; the six
     # eigenvalues sum to 6, so this is unit-free: 0 means one motion direction is not constrained
-    # by the data at all (a single plane with ICP alone). TUM sample: >= 0.01.
+    # at all (a single plane with ICP alone). Correct poses: >= 0.01 on the TUM sample and the
+    # synthetic scenes; the teleport test's wrong pose: 7e-4.
     min_eigenvalue: 0.001
     # Maximum translation / rotation of the estimate away from the constant-velocity prediction
     # (metres, degrees). A hand-held camera at 30 Hz changes its velocity by a few cm and degrees
-    # per frame at most (TUM fr1 sample: < 2 cm, < 2 deg); the tracker's converge basin is about
-    # the 10 cm association gate, so a larger correction is a guess, not an estimate.
+    # per frame at most; the tracker's converge basin is about the 10 cm association gate, so a
+    # larger correction is a guess, not an estimate.
     max_translation_jump_m: 0.15
     # Maximum translation / rotation of the estimate away from the constant-velocity prediction
     # (metres, degrees). A hand-held camera at 30 Hz changes its velocity by a few cm and degrees
-    # per frame at most (TUM fr1 sample: < 2 cm, < 2 deg); the tracker's converge basin is about
-    # the 10 cm association gate, so a larger correction is a guess, not an estimate.
+    # per frame at most; the tracker's converge basin is about the 10 cm association gate, so a
+    # larger correction is a guess, not an estimate.
     max_rotation_jump_deg: 15.0
     # This many consecutive failed frames make the system lost: it stops fusing and tracking from
     # the last good pose and relocalises every frame instead. One or two failures (a blur, a
@@ -302,9 +308,10 @@ slam:
     # A PnP pose needs at least this many RANSAC inliers (fewer are often chance alignments).
     pnp_min_inliers: 20
     # Verification: minimum fraction of the frame's depth that the map explains at the refined
-    # candidate. Stricter than tracking's (tracking_quality.min_explained_fraction): a wrong
-    # relocalisation re-anchors every later frame, so only a clear agreement is accepted.
-    min_explained_fraction: 0.5
+    # candidate, as a multiple of what trusted frames explained before the loss (the reference of
+    # tracking_quality). Stricter than tracking's 0.5: a wrong relocalisation re-anchors every
+    # later frame, so only a clear agreement is accepted.
+    min_relative_explained: 0.8
   # Where poses come from: "tracking" (frame-to-model ICP + RGB) or "ground_truth" (fuse with
   # frame.gt_pose, e.g. mapping with motion-capture poses; frames without gt_pose fail).
   pose_source: tracking

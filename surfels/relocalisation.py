@@ -48,9 +48,10 @@ class RelocalisationConfig:
     # A PnP pose needs at least this many RANSAC inliers (fewer are often chance alignments).
     pnp_min_inliers: int = 20
     # Verification: minimum fraction of the frame's depth that the map explains at the refined
-    # candidate. Stricter than tracking's (tracking_quality.min_explained_fraction): a wrong
-    # relocalisation re-anchors every later frame, so only a clear agreement is accepted.
-    min_explained_fraction: float = 0.5
+    # candidate, as a multiple of what trusted frames explained before the loss (the reference of
+    # tracking_quality). Stricter than tracking's 0.5: a wrong relocalisation re-anchors every
+    # later frame, so only a clear agreement is accepted.
+    min_relative_explained: float = 0.8
 
 
 @dataclass

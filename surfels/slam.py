@@ -193,9 +193,11 @@ class SurfelSLAM:
             pose, ok, reason = np.asarray(res.T_wc, dtype=np.float64), bool(res.ok), res.reason
             if ok:
                 # The tracker's own tests are loose; the trust decision reads all of its evidence.
-                reason = assess_tracking(res.stats, cfg.quality)
+                reason = assess_tracking(res.stats, cfg.quality, self._monitor.reference())
                 if reason:
                     ok, pose = False, self._initial_guess()
+                else:
+                    self._monitor.record_evidence(res.stats)
             if not ok and self._monitor.recovering:
                 # Just relocalised: the motion model has no velocity yet and the tracker's basin
                 # is narrower than a frame's motion may be, so relocalise again at once.
@@ -267,8 +269,9 @@ class SurfelSLAM:
                 res = self._tracker.track(depth_f, color_f, render, c.T_wc, level=self._track_level)
             else:
                 res = self._tracker.track(frame.depth, frame.color, render, c.T_wc)
-            why = res.reason or assess_tracking(res.stats, cfg.quality)
-            if not why and res.stats["inlier_ratio"] < cfg.relocalisation.min_explained_fraction:
+            ref = self._monitor.reference()
+            why = res.reason or assess_tracking(res.stats, cfg.quality, ref)
+            if not why and res.stats["inlier_ratio"] < cfg.relocalisation.min_relative_explained * ref.get("explained", 0.0):
                 why = "little depth explained"
             if why:
                 self._monitor.events.rejected_candidates += 1

@@ -26,40 +26,55 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 
+import numpy as np
+
 
 @dataclass
 class TrackingQualityConfig:
-    """Thresholds of the per-frame trust decision (each one alone fails a frame)."""
+    """Thresholds of the per-frame trust decision (each one alone fails a frame).
+
+    Most tests are relative to the sequence's own recent history (the median over the last
+    ``reference_window`` trusted frames): how much of the depth a correct pose explains, or how
+    large its residuals are, depends on the sensor noise, the scene and the texture (the TUM
+    sample explains ~0.8 of its depth, a noisy synthetic room with far walls ~0.4, at the same
+    accuracy), while a failure shows as a sudden change. The absolute bounds are wide floors.
+    """
 
     # Check the tracker's evidence at all (False = trust every pose the tracker itself accepts).
     enabled: bool = True
-    # Minimum fraction of the valid live depth pixels (tracked level) that are ICP inliers, i.e.
-    # that the model explains. On the TUM sample the lowest frame has 0.64 and the synthetic loops
-    # stay above 0.6; exploring new space lowers it gradually (each frame overlaps the last one
-    # by far more than half at hand-held speeds), while an obstacle filling the view or a lost
-    # pose explains little. 0.35 leaves a wide margin to both.
-    min_explained_fraction: float = 0.35
-    # Minimum fraction of the associated pairs (live points that project onto a rendered surfel)
-    # that pass the distance / normal gates. A correct pose has nearly all of them (TUM sample:
-    # >= 0.85); a wrong one lands on surfels of other surfaces.
-    min_inlier_fraction: float = 0.5
-    # Maximum point-to-plane RMSE over the inliers, metres. The Kinect's noise at 3 m is about
-    # 2 cm (sigma_z = 0.0012 + 0.0019 (z - 0.4)^2, Nguyen et al. 2012) and the TUM sample's frames
-    # stay below 1 cm; inliers are gated at tracking.dist_threshold_m (10 cm), so a wrong pose's
-    # residuals spread over that whole gate (RMSE ~ 3-5 cm).
-    max_icp_rmse_m: float = 0.025
-    # Maximum photometric RMSE over the inliers, intensity in [0, 1]. Correctly aligned views of
-    # the same surface differ by exposure and noise only (TUM sample: <= 0.06); 0.15 is far
-    # beyond that and below the ~0.2 of unrelated texture.
-    max_rgb_rmse: float = 0.15
+    # Trusted frames whose statistics form the reference (median) of the relative tests.
+    reference_window: int = 30
+    # Fail when the fraction of the valid live depth explained by the model (ICP inliers / live
+    # depth pixels) falls below this multiple of the reference: exploring new space lowers it by a
+    # few percent per frame at hand-held speeds, an obstacle filling the view or a wrong pose
+    # (teleport test: 0.25 against 0.75) halves it at once.
+    min_relative_explained: float = 0.5
+    # Absolute floor of the explained fraction (whatever the history).
+    min_explained_fraction: float = 0.15
+    # Fail when the inlier fraction among the associated pairs (live points that project onto a
+    # rendered surfel and pass the distance / normal gates) falls below this multiple of the
+    # reference: a wrong pose lands on surfels of other surfaces.
+    min_relative_inlier_fraction: float = 0.6
+    # Absolute floor of the inlier fraction among associations.
+    min_inlier_fraction: float = 0.2
+    # Fail when the point-to-plane RMSE over the inliers exceeds this multiple of the reference.
+    max_relative_icp_rmse: float = 3.0
+    # Absolute bound on the point-to-plane RMSE, metres: inliers are gated at
+    # tracking.dist_threshold_m (10 cm), a wrong pose's residuals spread over that gate; the
+    # Kinect's noise at 3-4 m is 2-3 cm (sigma_z = 0.0012 + 0.0019 (z - 0.4)^2, Nguyen et al.).
+    max_icp_rmse_m: float = 0.03
+    # Fail when the photometric RMSE over the inliers exceeds this multiple of the reference
+    # (teleport test: 0.16 against 0.045; an aligned view differs by exposure and noise only).
+    max_relative_rgb_rmse: float = 2.5
     # Minimum smallest eigenvalue of the Jacobi-scaled (unit diagonal) 6x6 system; the six
     # eigenvalues sum to 6, so this is unit-free: 0 means one motion direction is not
-    # constrained by the data at all (a single plane with ICP alone). TUM sample: >= 0.01.
+    # constrained at all (a single plane with ICP alone). Correct poses: >= 0.01 on the TUM
+    # sample and the synthetic scenes; the teleport test's wrong pose: 7e-4.
     min_eigenvalue: float = 1.0e-3
     # Maximum translation / rotation of the estimate away from the constant-velocity prediction
     # (metres, degrees). A hand-held camera at 30 Hz changes its velocity by a few cm and
-    # degrees per frame at most (TUM fr1 sample: < 2 cm, < 2 deg); the tracker's converge basin
-    # is about the 10 cm association gate, so a larger correction is a guess, not an estimate.
+    # degrees per frame at most; the tracker's converge basin is about the 10 cm association
+    # gate, so a larger correction is a guess, not an estimate.
     max_translation_jump_m: float = 0.15
     max_rotation_jump_deg: float = 15.0
     # This many consecutive failed frames make the system lost: it stops fusing and tracking from
@@ -70,39 +85,62 @@ class TrackingQualityConfig:
     def __post_init__(self) -> None:
         if self.lost_after < 1:
             raise ValueError(f"TrackingQualityConfig.lost_after must be >= 1, got {self.lost_after}")
+        if self.reference_window < 1:
+            raise ValueError(f"TrackingQualityConfig.reference_window must be >= 1, got {self.reference_window}")
         for name in ("min_explained_fraction", "min_inlier_fraction"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"TrackingQualityConfig.{name} must be in [0, 1], got {v}")
 
 
-def assess_tracking(stats: dict, config: TrackingQualityConfig) -> str:
-    """The reason a tracked pose is not to be trusted, or "" when it is.
+# The statistics the relative tests compare with their recent median.
+REFERENCE_KEYS = ("explained", "inlier_fraction", "icp_rmse_m", "rgb_rmse")
 
-    stats: the tracker's ``TrackingResult.stats`` of a pose the tracker accepted (inliers,
-    inlier_ratio, associated, icp_rmse_m, rgb_rmse, min_eigenvalue, translation_jump_m,
-    rotation_jump_deg). A statistic that is missing or NaN (e.g. no RGB term) is not tested.
-    """
-    if not config.enabled:
-        return ""
+
+def evidence(stats: dict) -> dict:
+    """The trust evidence of a tracker's ``TrackingResult.stats`` (NaN where missing)."""
 
     def val(key: str) -> float:
         v = stats.get(key)
         return float("nan") if v is None else float(v)
 
-    explained = val("inlier_ratio")
-    if explained < config.min_explained_fraction:
-        return "little depth explained"
     assoc = val("associated")
-    if assoc > 0 and val("inliers") / assoc < config.min_inlier_fraction:
+    return {
+        "explained": val("inlier_ratio"),
+        "inlier_fraction": val("inliers") / assoc if assoc > 0 else float("nan"),
+        "icp_rmse_m": val("icp_rmse_m"),
+        "rgb_rmse": val("rgb_rmse"),
+        "min_eigenvalue": val("min_eigenvalue"),
+        "translation_jump_m": val("translation_jump_m"),
+        "rotation_jump_deg": val("rotation_jump_deg"),
+    }
+
+
+def assess_tracking(stats: dict, config: TrackingQualityConfig, reference: dict | None = None) -> str:
+    """The reason a tracked pose is not to be trusted, or "" when it is.
+
+    stats: the tracker's ``TrackingResult.stats`` of a pose the tracker accepted (inliers,
+    inlier_ratio, associated, icp_rmse_m, rgb_rmse, min_eigenvalue, translation_jump_m,
+    rotation_jump_deg). reference: medians of :data:`REFERENCE_KEYS` over recent trusted frames
+    (:meth:`TrackingMonitor.reference`); None or NaN entries skip the relative tests. A statistic
+    that is missing or NaN (e.g. no RGB term) is not tested (NaN comparisons are False).
+    """
+    if not config.enabled:
+        return ""
+    e = evidence(stats)
+    ref = reference or {}
+    nan = float("nan")
+    if e["explained"] < max(config.min_explained_fraction, config.min_relative_explained * ref.get("explained", nan) if "explained" in ref else 0.0):
+        return "little depth explained"
+    if e["inlier_fraction"] < max(config.min_inlier_fraction, config.min_relative_inlier_fraction * ref["inlier_fraction"] if "inlier_fraction" in ref else 0.0):
         return "few inliers among associations"
-    if val("icp_rmse_m") > config.max_icp_rmse_m:
+    if e["icp_rmse_m"] > config.max_icp_rmse_m or e["icp_rmse_m"] > config.max_relative_icp_rmse * ref.get("icp_rmse_m", nan):
         return "high icp residual"
-    if val("rgb_rmse") > config.max_rgb_rmse:
+    if e["rgb_rmse"] > config.max_relative_rgb_rmse * ref.get("rgb_rmse", nan):
         return "high photometric residual"
-    if val("min_eigenvalue") < config.min_eigenvalue:
+    if e["min_eigenvalue"] < config.min_eigenvalue:
         return "ill-conditioned"
-    if val("translation_jump_m") > config.max_translation_jump_m or val("rotation_jump_deg") > config.max_rotation_jump_deg:
+    if e["translation_jump_m"] > config.max_translation_jump_m or e["rotation_jump_deg"] > config.max_rotation_jump_deg:
         return "jump from motion model"
     return ""
 
@@ -151,6 +189,24 @@ class TrackingMonitor:
         self.recovering = False
         self._first_failure = -1
         self._last_failure = -1
+        self._history: list[dict] = []  # evidence of recent trusted tracked frames
+
+    def record_evidence(self, stats: dict) -> None:
+        """Add a trusted frame's tracker statistics to the reference of the relative tests."""
+        e = evidence(stats)
+        self._history.append({k: e[k] for k in REFERENCE_KEYS})
+        del self._history[: -self.config.reference_window]
+
+    def reference(self) -> dict:
+        """Median of each of :data:`REFERENCE_KEYS` over the recent trusted frames (keys with no
+        finite value are left out; empty before the first tracked frame)."""
+        out = {}
+        for k in REFERENCE_KEYS:
+            v = np.array([h[k] for h in self._history], dtype=np.float64)
+            v = v[np.isfinite(v)]
+            if v.size:
+                out[k] = float(np.median(v))
+        return out
 
     def failed(self, frame: int, reason: str) -> None:
         """Frame ``frame`` was not fused because of ``reason``."""

@@ -68,19 +68,29 @@ def test_assess_tracking_reads_each_piece_of_evidence():
     cfg = TrackingQualityConfig()
     good = {"inliers": 9000, "inlier_ratio": 0.9, "associated": 9500, "icp_rmse_m": 0.004, "rgb_rmse": 0.03,
             "min_eigenvalue": 0.05, "translation_jump_m": 0.01, "rotation_jump_deg": 0.5}
-    assert assess_tracking(good, cfg) == ""
+    mon = TrackingMonitor(cfg)
+    assert mon.reference() == {}
+    for _ in range(5):
+        mon.record_evidence(good)
+    ref = mon.reference()
+    assert ref == pytest.approx({"explained": 0.9, "inlier_fraction": 9000 / 9500, "icp_rmse_m": 0.004, "rgb_rmse": 0.03})
+    assert assess_tracking(good, cfg, ref) == ""
     for key, value, reason in [
-        ("inlier_ratio", 0.2, "little depth explained"),
-        ("associated", 30000, "few inliers among associations"),
+        ("inlier_ratio", 0.4, "little depth explained"),  # below half of the recent 0.9
+        ("associated", 17000, "few inliers among associations"),  # 0.53 against 0.95
+        ("icp_rmse_m", 0.013, "high icp residual"),  # over 3x the recent 4 mm
         ("icp_rmse_m", 0.04, "high icp residual"),
-        ("rgb_rmse", 0.3, "high photometric residual"),
+        ("rgb_rmse", 0.08, "high photometric residual"),
         ("min_eigenvalue", 1e-5, "ill-conditioned"),
         ("translation_jump_m", 0.4, "jump from motion model"),
         ("rotation_jump_deg", 25.0, "jump from motion model"),
     ]:
-        assert assess_tracking({**good, key: value}, cfg) == reason
-    assert assess_tracking({**good, "rgb_rmse": float("nan")}, cfg) == ""  # no RGB term: not tested
-    assert assess_tracking({**good, "inlier_ratio": 0.2}, TrackingQualityConfig(enabled=False)) == ""
+        assert assess_tracking({**good, key: value}, cfg, ref) == reason, (key, value)
+    # Without history only the absolute floors apply: a noisy scene's 0.4 is fine there.
+    assert assess_tracking({**good, "inlier_ratio": 0.4}, cfg) == ""
+    assert assess_tracking({**good, "inlier_ratio": 0.1}, cfg) == "little depth explained"
+    assert assess_tracking({**good, "rgb_rmse": float("nan")}, cfg, ref) == ""  # no RGB term: not tested
+    assert assess_tracking({**good, "inlier_ratio": 0.1}, TrackingQualityConfig(enabled=False), ref) == ""
 
 
 def test_monitor_counts_lost_intervals_with_frame_numbers():
