@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -62,8 +63,7 @@ def run(frames, K, label: str) -> dict:
 
     gt_t = np.array([f.timestamp for f in frames])
     gt_T = np.stack([f.gt_pose for f in frames])
-    for f in frames:
-        f.gt_pose = None  # the engine must not see the ground truth
+    frames = [replace(f, gt_pose=None) for f in frames]  # the engine must not see the ground truth
     slam = SurfelSLAM(SLAMConfig(), K)
     cost: dict[str, list[float]] = {}
     t0 = time.perf_counter()
