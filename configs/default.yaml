@@ -239,18 +239,18 @@ slam:
     max_relative_rgb_rmse: 2.5
     # Minimum smallest eigenvalue of the Jacobi-scaled (unit diagonal) 6x6 system; the six
     # eigenvalues sum to 6, so this is unit-free: 0 means one motion direction is not constrained
-    # at all (a single plane with ICP alone). Correct poses: >= 0.01 on the TUM sample and the
-    # synthetic scenes; the teleport test's wrong pose: 7e-4.
+    # at all (a single plane with ICP alone). Correct poses: >= 0.08 on the TUM sample, >= 0.03 on
+    # the noisy synthetic 'multi' room; the teleport test's wrong pose: 7e-4.
     min_eigenvalue: 0.001
     # Maximum translation / rotation of the estimate away from the constant-velocity prediction
     # (metres, degrees). A hand-held camera at 30 Hz changes its velocity by a few cm and degrees
-    # per frame at most; the tracker's converge basin is about the 10 cm association gate, so a
-    # larger correction is a guess, not an estimate.
+    # per frame at most (TUM sample: <= 2.6 cm, <= 1.1 deg); the tracker's converge basin is about
+    # the 10 cm association gate, so a larger correction is a guess.
     max_translation_jump_m: 0.15
     # Maximum translation / rotation of the estimate away from the constant-velocity prediction
     # (metres, degrees). A hand-held camera at 30 Hz changes its velocity by a few cm and degrees
-    # per frame at most; the tracker's converge basin is about the 10 cm association gate, so a
-    # larger correction is a guess, not an estimate.
+    # per frame at most (TUM sample: <= 2.6 cm, <= 1.1 deg); the tracker's converge basin is about
+    # the 10 cm association gate, so a larger correction is a guess.
     max_rotation_jump_deg: 15.0
     # This many consecutive failed frames make the system lost: it stops fusing and tracking from
     # the last good pose and relocalises every frame instead. One or two failures (a blur, a

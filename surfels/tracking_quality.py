@@ -36,8 +36,9 @@ class TrackingQualityConfig:
     Most tests are relative to the sequence's own recent history (the median over the last
     ``reference_window`` trusted frames): how much of the depth a correct pose explains, or how
     large its residuals are, depends on the sensor noise, the scene and the texture (the TUM
-    sample explains ~0.8 of its depth, a noisy synthetic room with far walls ~0.4, at the same
-    accuracy), while a failure shows as a sudden change. The absolute bounds are wide floors.
+    sample explains 0.27-0.72 of its depth, a noisy synthetic room with far walls ~0.4, a
+    noise-free room ~0.75), while a failure shows as a sudden change. The absolute bounds are
+    wide floors.
     """
 
     # Check the tracker's evidence at all (False = trust every pose the tracker itself accepts).
@@ -68,13 +69,13 @@ class TrackingQualityConfig:
     max_relative_rgb_rmse: float = 2.5
     # Minimum smallest eigenvalue of the Jacobi-scaled (unit diagonal) 6x6 system; the six
     # eigenvalues sum to 6, so this is unit-free: 0 means one motion direction is not
-    # constrained at all (a single plane with ICP alone). Correct poses: >= 0.01 on the TUM
-    # sample and the synthetic scenes; the teleport test's wrong pose: 7e-4.
+    # constrained at all (a single plane with ICP alone). Correct poses: >= 0.08 on the TUM
+    # sample, >= 0.03 on the noisy synthetic 'multi' room; the teleport test's wrong pose: 7e-4.
     min_eigenvalue: float = 1.0e-3
     # Maximum translation / rotation of the estimate away from the constant-velocity prediction
     # (metres, degrees). A hand-held camera at 30 Hz changes its velocity by a few cm and
-    # degrees per frame at most; the tracker's converge basin is about the 10 cm association
-    # gate, so a larger correction is a guess, not an estimate.
+    # degrees per frame at most (TUM sample: <= 2.6 cm, <= 1.1 deg); the tracker's converge
+    # basin is about the 10 cm association gate, so a larger correction is a guess.
     max_translation_jump_m: float = 0.15
     max_rotation_jump_deg: float = 15.0
     # This many consecutive failed frames make the system lost: it stops fusing and tracking from
