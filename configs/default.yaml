@@ -215,6 +215,9 @@ slam:
     enabled: true
     # Trusted frames whose statistics form the reference (median) of the relative tests.
     reference_window: 30
+    # The relative tests start once this many trusted frames form the reference (one or two frames
+    # of a fresh map are no reference: their residuals are still settling).
+    min_reference_frames: 5
     # Fail when the fraction of the valid live depth explained by the model (ICP inliers / live
     # depth pixels) falls below this multiple of the reference: exploring new space lowers it by a
     # few percent per frame at hand-held speeds, an obstacle filling the view or a wrong pose
@@ -230,6 +233,9 @@ slam:
     min_inlier_fraction: 0.2
     # Fail when the point-to-plane RMSE over the inliers exceeds this multiple of the reference.
     max_relative_icp_rmse: 3.0
+    # The relative ICP test never fails an RMSE below this (metres): noise-free data has sub-
+    # millimetre residuals whose ratios mean nothing.
+    icp_rmse_floor_m: 0.005
     # Absolute bound on the point-to-plane RMSE, metres: inliers are gated at
     # tracking.dist_threshold_m (10 cm), a wrong pose's residuals spread over that gate; the
     # Kinect's noise at 3-4 m is 2-3 cm (sigma_z = 0.0012 + 0.0019 (z - 0.4)^2, Nguyen et al.).
@@ -237,6 +243,9 @@ slam:
     # Fail when the photometric RMSE over the inliers exceeds this multiple of the reference
     # (teleport test: 0.16 against 0.045; an aligned view differs by exposure and noise only).
     max_relative_rgb_rmse: 2.5
+    # The relative photometric test never fails an RMSE below this (intensity in [0, 1]; 0.05 is
+    # about 13 grey levels, within exposure changes of an aligned view).
+    rgb_rmse_floor: 0.05
     # Minimum smallest eigenvalue of the Jacobi-scaled (unit diagonal) 6x6 system; the six
     # eigenvalues sum to 6, so this is unit-free: 0 means one motion direction is not constrained
     # at all (a single plane with ICP alone). Correct poses: >= 0.08 on the TUM sample, >= 0.03 on

@@ -45,6 +45,9 @@ class TrackingQualityConfig:
     enabled: bool = True
     # Trusted frames whose statistics form the reference (median) of the relative tests.
     reference_window: int = 30
+    # The relative tests start once this many trusted frames form the reference (one or two
+    # frames of a fresh map are no reference: their residuals are still settling).
+    min_reference_frames: int = 5
     # Fail when the fraction of the valid live depth explained by the model (ICP inliers / live
     # depth pixels) falls below this multiple of the reference: exploring new space lowers it by a
     # few percent per frame at hand-held speeds, an obstacle filling the view or a wrong pose
@@ -60,6 +63,9 @@ class TrackingQualityConfig:
     min_inlier_fraction: float = 0.2
     # Fail when the point-to-plane RMSE over the inliers exceeds this multiple of the reference.
     max_relative_icp_rmse: float = 3.0
+    # The relative ICP test never fails an RMSE below this (metres): noise-free data has
+    # sub-millimetre residuals whose ratios mean nothing.
+    icp_rmse_floor_m: float = 0.005
     # Absolute bound on the point-to-plane RMSE, metres: inliers are gated at
     # tracking.dist_threshold_m (10 cm), a wrong pose's residuals spread over that gate; the
     # Kinect's noise at 3-4 m is 2-3 cm (sigma_z = 0.0012 + 0.0019 (z - 0.4)^2, Nguyen et al.).
@@ -67,6 +73,9 @@ class TrackingQualityConfig:
     # Fail when the photometric RMSE over the inliers exceeds this multiple of the reference
     # (teleport test: 0.16 against 0.045; an aligned view differs by exposure and noise only).
     max_relative_rgb_rmse: float = 2.5
+    # The relative photometric test never fails an RMSE below this (intensity in [0, 1]; 0.05 is
+    # about 13 grey levels, within exposure changes of an aligned view).
+    rgb_rmse_floor: float = 0.05
     # Minimum smallest eigenvalue of the Jacobi-scaled (unit diagonal) 6x6 system; the six
     # eigenvalues sum to 6, so this is unit-free: 0 means one motion direction is not
     # constrained at all (a single plane with ICP alone). Correct poses: >= 0.08 on the TUM
@@ -131,13 +140,15 @@ def assess_tracking(stats: dict, config: TrackingQualityConfig, reference: dict 
     e = evidence(stats)
     ref = reference or {}
     nan = float("nan")
+    if ref.get("frames", 0) < config.min_reference_frames:
+        ref = {}
     if e["explained"] < max(config.min_explained_fraction, config.min_relative_explained * ref.get("explained", nan) if "explained" in ref else 0.0):
         return "little depth explained"
     if e["inlier_fraction"] < max(config.min_inlier_fraction, config.min_relative_inlier_fraction * ref["inlier_fraction"] if "inlier_fraction" in ref else 0.0):
         return "few inliers among associations"
-    if e["icp_rmse_m"] > config.max_icp_rmse_m or e["icp_rmse_m"] > config.max_relative_icp_rmse * ref.get("icp_rmse_m", nan):
+    if e["icp_rmse_m"] > config.max_icp_rmse_m or e["icp_rmse_m"] > max(config.icp_rmse_floor_m, config.max_relative_icp_rmse * ref.get("icp_rmse_m", nan)):
         return "high icp residual"
-    if e["rgb_rmse"] > config.max_relative_rgb_rmse * ref.get("rgb_rmse", nan):
+    if e["rgb_rmse"] > max(config.rgb_rmse_floor, config.max_relative_rgb_rmse * ref.get("rgb_rmse", nan)):
         return "high photometric residual"
     if e["min_eigenvalue"] < config.min_eigenvalue:
         return "ill-conditioned"
@@ -200,8 +211,8 @@ class TrackingMonitor:
 
     def reference(self) -> dict:
         """Median of each of :data:`REFERENCE_KEYS` over the recent trusted frames (keys with no
-        finite value are left out; empty before the first tracked frame)."""
-        out = {}
+        finite value are left out), and ``frames``: how many frames it has."""
+        out = {"frames": len(self._history)}
         for k in REFERENCE_KEYS:
             v = np.array([h[k] for h in self._history], dtype=np.float64)
             v = v[np.isfinite(v)]

@@ -69,11 +69,11 @@ def test_assess_tracking_reads_each_piece_of_evidence():
     good = {"inliers": 9000, "inlier_ratio": 0.9, "associated": 9500, "icp_rmse_m": 0.004, "rgb_rmse": 0.03,
             "min_eigenvalue": 0.05, "translation_jump_m": 0.01, "rotation_jump_deg": 0.5}
     mon = TrackingMonitor(cfg)
-    assert mon.reference() == {}
+    assert mon.reference() == {"frames": 0}
     for _ in range(5):
         mon.record_evidence(good)
     ref = mon.reference()
-    assert ref == pytest.approx({"explained": 0.9, "inlier_fraction": 9000 / 9500, "icp_rmse_m": 0.004, "rgb_rmse": 0.03})
+    assert ref == pytest.approx({"frames": 5, "explained": 0.9, "inlier_fraction": 9000 / 9500, "icp_rmse_m": 0.004, "rgb_rmse": 0.03})
     assert assess_tracking(good, cfg, ref) == ""
     for key, value, reason in [
         ("inlier_ratio", 0.4, "little depth explained"),  # below half of the recent 0.9
@@ -88,6 +88,7 @@ def test_assess_tracking_reads_each_piece_of_evidence():
         assert assess_tracking({**good, key: value}, cfg, ref) == reason, (key, value)
     # Without history only the absolute floors apply: a noisy scene's 0.4 is fine there.
     assert assess_tracking({**good, "inlier_ratio": 0.4}, cfg) == ""
+    assert assess_tracking({**good, "inlier_ratio": 0.4}, cfg, {**ref, "frames": 4}) == ""  # too short a history
     assert assess_tracking({**good, "inlier_ratio": 0.1}, cfg) == "little depth explained"
     assert assess_tracking({**good, "rgb_rmse": float("nan")}, cfg, ref) == ""  # no RGB term: not tested
     assert assess_tracking({**good, "inlier_ratio": 0.1}, TrackingQualityConfig(enabled=False), ref) == ""
