@@ -146,9 +146,12 @@ def assess_tracking(stats: dict, config: TrackingQualityConfig, reference: dict 
         return "little depth explained"
     if e["inlier_fraction"] < max(config.min_inlier_fraction, config.min_relative_inlier_fraction * ref["inlier_fraction"] if "inlier_fraction" in ref else 0.0):
         return "few inliers among associations"
-    if e["icp_rmse_m"] > config.max_icp_rmse_m or e["icp_rmse_m"] > max(config.icp_rmse_floor_m, config.max_relative_icp_rmse * ref.get("icp_rmse_m", nan)):
+    inf = float("inf")
+    icp_limit = max(config.icp_rmse_floor_m, config.max_relative_icp_rmse * ref["icp_rmse_m"]) if "icp_rmse_m" in ref else inf
+    if e["icp_rmse_m"] > min(config.max_icp_rmse_m, icp_limit):
         return "high icp residual"
-    if e["rgb_rmse"] > max(config.rgb_rmse_floor, config.max_relative_rgb_rmse * ref.get("rgb_rmse", nan)):
+    rgb_limit = max(config.rgb_rmse_floor, config.max_relative_rgb_rmse * ref["rgb_rmse"]) if "rgb_rmse" in ref else inf
+    if e["rgb_rmse"] > rgb_limit:
         return "high photometric residual"
     if e["min_eigenvalue"] < config.min_eigenvalue:
         return "ill-conditioned"

@@ -88,6 +88,7 @@ def test_assess_tracking_reads_each_piece_of_evidence():
         assert assess_tracking({**good, key: value}, cfg, ref) == reason, (key, value)
     # Without history only the absolute floors apply: a noisy scene's 0.4 is fine there.
     assert assess_tracking({**good, "inlier_ratio": 0.4}, cfg) == ""
+    assert assess_tracking({**good, "icp_rmse_m": 0.012, "rgb_rmse": 0.1}, cfg) == ""  # noisy, but no history to compare
     assert assess_tracking({**good, "inlier_ratio": 0.4}, cfg, {**ref, "frames": 4}) == ""  # too short a history
     assert assess_tracking({**good, "inlier_ratio": 0.1}, cfg) == "little depth explained"
     assert assess_tracking({**good, "rgb_rmse": float("nan")}, cfg, ref) == ""  # no RGB term: not tested
