@@ -283,6 +283,119 @@ slam:
     # pixels (at the fusion resolution: a person crossing 1 m in front of the camera moves ~10
     # pixels per frame at 320x240).
     track_grow_px: 8
+
+  # Thresholds of the per-frame trust decision (each one alone fails a frame).
+  quality:
+    # Check the tracker's evidence at all (False = trust every pose the tracker itself accepts).
+    enabled: true
+    # Trusted frames whose statistics form the reference (median) of the relative tests.
+    reference_window: 30
+    # The relative tests start once this many trusted frames form the reference (one or two frames
+    # of a fresh map are no reference: their residuals are still settling).
+    min_reference_frames: 5
+    # Fail when the fraction of the valid live depth explained by the model (ICP inliers / live
+    # depth pixels) falls below this multiple of the reference: exploring new space lowers it by a
+    # few percent per frame at hand-held speeds, an obstacle filling the view or a wrong pose
+    # (teleport test: 0.25 against 0.75) halves it at once.
+    min_relative_explained: 0.5
+    # Absolute floor of the explained fraction (whatever the history).
+    min_explained_fraction: 0.15
+    # Fail when the inlier fraction among the associated pairs (live points that project onto a
+    # rendered surfel and pass the distance / normal gates) falls below this multiple of the
+    # reference: a wrong pose lands on surfels of other surfaces.
+    min_relative_inlier_fraction: 0.6
+    # Absolute floor of the inlier fraction among associations.
+    min_inlier_fraction: 0.2
+    # Fail when the point-to-plane RMSE over the inliers exceeds this multiple of the reference.
+    max_relative_icp_rmse: 3.0
+    # The relative ICP test never fails an RMSE below this (metres): noise-free data has sub-
+    # millimetre residuals whose ratios mean nothing.
+    icp_rmse_floor_m: 0.005
+    # Absolute bound on the point-to-plane RMSE, metres: inliers are gated at
+    # tracking.dist_threshold_m (10 cm), a wrong pose's residuals spread over that gate; the
+    # Kinect's noise at 3-4 m is 2-3 cm (sigma_z = 0.0012 + 0.0019 (z - 0.4)^2, Nguyen et al.).
+    max_icp_rmse_m: 0.03
+    # Fail when the photometric RMSE over the inliers exceeds this multiple of the reference
+    # (teleport test: 0.16 against 0.045; an aligned view differs by exposure and noise only).
+    max_relative_rgb_rmse: 2.5
+    # The relative photometric test never fails an RMSE below this (intensity in [0, 1]; 0.05 is
+    # about 13 grey levels, within exposure changes of an aligned view).
+    rgb_rmse_floor: 0.05
+    # Minimum smallest eigenvalue of the Jacobi-scaled (unit diagonal) 6x6 system; the six
+    # eigenvalues sum to 6, so this is unit-free: 0 means one motion direction is not constrained
+    # at all (a single plane with ICP alone). Correct poses: >= 0.08 on the TUM sample, >= 0.03 on
+    # the noisy synthetic 'multi' room; the teleport test's wrong pose: 7e-4.
+    min_eigenvalue: 0.001
+    # Maximum translation / rotation of the estimate away from the constant-velocity prediction
+    # (metres, degrees). A hand-held camera at 30 Hz changes its velocity by a few cm and degrees
+    # per frame at most (TUM sample: <= 2.6 cm, <= 1.1 deg); the tracker's converge basin is about
+    # the 10 cm association gate, so a larger correction is a guess.
+    max_translation_jump_m: 0.15
+    # Maximum translation / rotation of the estimate away from the constant-velocity prediction
+    # (metres, degrees). A hand-held camera at 30 Hz changes its velocity by a few cm and degrees
+    # per frame at most (TUM sample: <= 2.6 cm, <= 1.1 deg); the tracker's converge basin is about
+    # the 10 cm association gate, so a larger correction is a guess.
+    max_rotation_jump_deg: 15.0
+    # This many consecutive failed frames make the system lost: it stops fusing and tracking from
+    # the last good pose and relocalises every frame instead. One or two failures (a blur, a
+    # dropped depth frame) are bridged by tracking from the last good pose.
+    lost_after: 3
+
+  # When frames become keyframes, and what they store.
+  keyframes:
+    # Keep a keyframe database (needed by relocalisation).
+    enabled: true
+    # A tracked frame becomes a keyframe when its fern dissimilarity to every stored keyframe
+    # exceeds this (fraction of ferns that differ). With the blurred 80x60 thumbnail, a view 2 cm
+    # / 1.5 degrees away differs in 5-10 % of the ferns and unrelated views of one room in 25-40
+    # %: 0.2 stores a keyframe every few tens of centimetres or ~10 degrees of motion.
+    add_dissimilarity: 0.2
+    # Keypoints detected per keyframe (and per relocalising frame).
+    n_features: 500
+
+    # The fern encoder and its database.
+    ferns:
+      # Number of ferns (EF: 500). Each costs one byte per stored keyframe.
+      num_ferns: 500
+      # Thumbnail size the ferns read (pixels; EF encodes an 80x60 thumbnail of 640x480 frames).
+      thumbnail_width: 80
+      # Thumbnail size the ferns read (pixels; EF encodes an 80x60 thumbnail of 640x480 frames).
+      thumbnail_height: 60
+      # Range of the random depth thresholds, metres (EF: 0.8-4 m, the Kinect's useful range; a
+      # pixel without depth reads as 0, i.e. below every threshold).
+      depth_min_m: 0.5
+      # Range of the random depth thresholds, metres (EF: 0.8-4 m, the Kinect's useful range; a
+      # pixel without depth reads as 0, i.e. below every threshold).
+      depth_max_m: 4.0
+      # Gaussian blur of the colour thumbnail, sigma in thumbnail pixels (Glocker et al. blur
+      # their 40x30 thumbnail with sigma 2.5): codes then change smoothly with the view instead of
+      # flipping with every texture edge that moves by a pixel. 0 = no blur.
+      blur_sigma: 2.5
+      # Seed of the random fern positions and thresholds: the same seed gives the same encoder.
+      seed: 0
+
+  # Candidates and verification of relocalisation (active only while lost).
+  relocalisation:
+    # Relocalise when lost (needs the keyframe database for all but the last-pose candidate).
+    enabled: true
+    # Keyframes retrieved per frame by fern similarity (each gives up to two candidates).
+    top_k: 3
+    # Retrieved keyframes whose fern dissimilarity exceeds this are not tried (1 = try all):
+    # unrelated views differ in about 70-80 % of ferns (random views of one room: ~0.75).
+    max_dissimilarity: 0.9
+    # Lowe's ratio test on keypoint matches (best / second-best descriptor distance).
+    ratio: 0.8
+    # PnP-RANSAC inlier reprojection threshold, pixels of the frame's own resolution.
+    pnp_reprojection_px: 4.0
+    # RANSAC iterations of PnP.
+    pnp_iterations: 200
+    # A PnP pose needs at least this many RANSAC inliers (fewer are often chance alignments).
+    pnp_min_inliers: 20
+    # Verification: minimum fraction of the frame's depth that the map explains at the refined
+    # candidate, as a multiple of what trusted frames explained before the loss (the reference of
+    # tracking_quality). Stricter than tracking's 0.5: a wrong relocalisation re-anchors every
+    # later frame, so only a clear agreement is accepted.
+    min_relative_explained: 0.8
   # Where poses come from: "tracking" (frame-to-model ICP + RGB) or "ground_truth" (fuse with
   # frame.gt_pose, e.g. mapping with motion-capture poses; frames without gt_pose fail).
   pose_source: tracking

@@ -11,7 +11,10 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from surfels.motion_mask import MotionMaskConfig
+from surfels.keyframes import KeyframeConfig
+from surfels.relocalisation import RelocalisationConfig
 from surfels.tracking import TrackingConfig
+from surfels.tracking_quality import TrackingQualityConfig
 
 
 @dataclass
@@ -125,6 +128,12 @@ class SLAMConfig:
     # Motion mask (surfels.motion_mask): pixels of moving objects are left out of tracking (which
     # is re-solved without them) and out of fusion.
     motion_mask: MotionMaskConfig = field(default_factory=MotionMaskConfig)
+    # Per-frame trust decision on the tracked pose, and when the system counts as lost.
+    quality: TrackingQualityConfig = field(default_factory=TrackingQualityConfig)
+    # Keyframe database (fern codes + keypoints) built from tracked frames, for relocalisation.
+    keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
+    # Relocalisation while lost: candidates from the keyframe database, verified against the map.
+    relocalisation: RelocalisationConfig = field(default_factory=RelocalisationConfig)
     # Where poses come from: "tracking" (frame-to-model ICP + RGB) or "ground_truth" (fuse with
     # frame.gt_pose, e.g. mapping with motion-capture poses; frames without gt_pose fail).
     pose_source: Literal["tracking", "ground_truth"] = "tracking"
