@@ -254,7 +254,8 @@ def test_realsense_spec_plays_a_recording_through_the_live_pipeline(tmp_path):
     # objectfusion run on it, end to end.
     config = load_run_config([], ["detection.detector=none", "output.progress=false", "dataset.max_frames=3"])
     summary = run(f"realsense:{path}", tmp_path / "out", config).summary
-    assert summary["frames"] == 3 and summary["layout"] == "realsense"
+    # (the syncer may drop a frameset here too: the run ends normally when the stream does)
+    assert 1 <= summary["frames"] <= 3 and summary["layout"] == "realsense" and summary["status"] == "complete"
 
 
 def test_colour_decoding_of_packed_yuv_and_padded_rows():

@@ -5,6 +5,11 @@ class DatasetError(ValueError):
     """A dataset file is missing, unreadable or malformed. The message names the file (and line)."""
 
 
+class StreamEnded(Exception):
+    """A streamed source (a camera's recording played back) has no more frames, before the count
+    it announced: the run ends there, normally."""
+
+
 def read_text_lines(path, what: str = "text file") -> list[str]:
     """The lines of a UTF-8 text file; unreadable (a folder, a symlink loop, no permission) or not
     UTF-8 text is a DatasetError naming the file and what was expected."""

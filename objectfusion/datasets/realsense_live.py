@@ -22,17 +22,13 @@ import numpy as np
 from surfels.camera import Intrinsics
 
 from objectfusion.datasets.base import Dataset, DatasetConfig, FrameSource
-from objectfusion.datasets.errors import DatasetError
+from objectfusion.datasets.errors import DatasetError, StreamEnded
 
 REALSENSE_PREFIX = "realsense:"
 LIVE_SIZE = (640, 480)
 LIVE_FPS = 30
 WAIT_MS = 5000
 """How long to wait for a frame before deciding the stream has ended (playback) or failed (live)."""
-
-
-class StreamEnded(Exception):
-    """The recording has no more frames."""
 
 
 class LiveRealSense(Dataset):

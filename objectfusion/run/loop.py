@@ -26,6 +26,7 @@ from surfels.trajectory import atomic_write_text, write_tum_trajectory
 
 from objectfusion.config import RunConfig, yaml_io
 from objectfusion.datasets import Dataset, DatasetError, open_dataset
+from objectfusion.datasets.errors import StreamEnded
 from objectfusion.pipeline import ObjectFusionPipeline, ProcessedFrame
 from objectfusion.run.checkpoint import CheckpointError, checkpoint_root, clear_temporaries, latest_checkpoint, write_checkpoint
 from objectfusion.run.detector_choice import build_detector
@@ -232,6 +233,8 @@ def _frames_from(dataset: Dataset, start: int):
     for i in range(start, len(dataset)):
         try:
             frame = dataset[i]
+        except StreamEnded:  # a played-back stream gave fewer frames than it announced
+            return
         except DatasetError as exc:
             if dataset.config.on_bad_frame != "skip":
                 raise
