@@ -26,7 +26,6 @@ Typical loop::
 from __future__ import annotations
 
 import inspect
-import threading
 import time
 from dataclasses import dataclass, replace
 from typing import Iterable, Optional
@@ -34,6 +33,7 @@ from typing import Iterable, Optional
 import numpy as np
 
 from detection.base import Detector
+from detection.job_thread import JobThread
 from detection.types import Detection
 from detection.vocabulary import COCO80
 
@@ -97,18 +97,9 @@ class DetectionScheduler:
         self.class_filter = ClassFilter(allow, deny)
         self._pass_identity = _accepts_frame_identity(detector)
         self.submitted = self.selected = self.run = self.dropped_busy = 0
-        self._results: list[DetectionBatch] = []
-        self._error: Optional[BaseException] = None
-        self._lock = threading.Lock()
-        self._idle = threading.Event()
-        self._idle.set()
-        self._wake = threading.Event()
-        self._pending: Optional[tuple[int, float, np.ndarray]] = None
+        self._results: list[DetectionBatch] = []  # batches of inline runs, until polled
         self._closed = False
-        self._worker: Optional[threading.Thread] = None
-        if self.asynchronous:
-            self._worker = threading.Thread(target=self._work, name="detection-worker", daemon=True)
-            self._worker.start()
+        self._thread = JobThread(lambda job: self._run_detector(*job), "detection-worker") if self.asynchronous else None
 
     def is_selected(self, frame_index: int) -> bool:
         """Whether frame ``frame_index`` is due for detection (frame_index % every_n == 0)."""
@@ -117,7 +108,7 @@ class DetectionScheduler:
     @property
     def busy(self) -> bool:
         """True while a frame is in flight on the worker."""
-        return not self._idle.is_set()
+        return self._thread is not None and self._thread.busy
 
     def _run_detector(self, frame_index: int, timestamp: float, rgb: np.ndarray) -> DetectionBatch:
         start = time.perf_counter()
@@ -146,38 +137,18 @@ class DetectionScheduler:
             self.run += 1
             self._results.append(batch)
             return True
-        if not self._idle.is_set():
+        if not self._thread.submit((int(frame_index), float(timestamp), np.array(rgb, copy=True))):
             self.dropped_busy += 1
             return False
-        self._idle.clear()
-        self._pending = (int(frame_index), float(timestamp), np.array(rgb, copy=True))
         self.run += 1
-        self._wake.set()
         return True
 
-    def _work(self) -> None:
-        while True:
-            self._wake.wait()
-            self._wake.clear()
-            job, self._pending = self._pending, None
-            if job is not None:
-                try:
-                    batch = self._run_detector(*job)
-                    with self._lock:
-                        self._results.append(batch)
-                except BaseException as err:  # handed to the caller by poll()/drain()
-                    with self._lock:
-                        self._error = err
-                finally:
-                    self._idle.set()
-            # close() sets _closed before waking us, so this check cannot miss it.
-            if self._closed:
-                return
-
     def _take(self) -> list[DetectionBatch]:
-        with self._lock:
-            out, self._results = self._results, []
-            error, self._error = self._error, None
+        out, self._results = self._results, []
+        error = None
+        if self._thread is not None:
+            done, error = self._thread.take()
+            out += done
         if error is not None:
             raise RuntimeError(f"detector {getattr(self.detector, 'name', self.detector)!r} failed on the "
                                "worker thread") from error
@@ -189,7 +160,7 @@ class DetectionScheduler:
 
     def drain(self, timeout: Optional[float] = None) -> list[DetectionBatch]:
         """Wait (up to ``timeout`` s) for the frame in flight, then return all finished batches."""
-        if self.asynchronous and not self._idle.wait(timeout):
+        if self._thread is not None and not self._thread.wait_idle(timeout):
             raise TimeoutError(f"detection still running after {timeout} s")
         return self._take()
 
@@ -198,9 +169,8 @@ class DetectionScheduler:
         if self._closed:
             return
         self._closed = True
-        if self._worker is not None:
-            self._wake.set()
-            self._worker.join()
+        if self._thread is not None:
+            self._thread.close()
 
     def __enter__(self) -> "DetectionScheduler":
         return self

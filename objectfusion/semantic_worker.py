@@ -18,13 +18,13 @@ never use it at the same time.
 
 from __future__ import annotations
 
-import threading
 import time
 from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 
+from detection.job_thread import JobThread
 from detection.scheduling import DetectionScheduler
 from detection.types import Detection
 from surfels.camera import Intrinsics
@@ -76,23 +76,14 @@ class SemanticWorker:
         self.intrinsics = intrinsics
         self.asynchronous = bool(asynchronous)
         self.submitted = self.dropped_busy = 0
-        self._results: list[SemanticResult] = []
+        self._results: list[SemanticResult] = []  # results of inline jobs, until polled
         self._unapplied: set[int] = set()  # frames submitted whose results poll() has not returned
-        self._error: Optional[BaseException] = None
-        self._lock = threading.Lock()
-        self._idle = threading.Event()
-        self._idle.set()
-        self._wake = threading.Event()
-        self._job: Optional[SemanticJob] = None
         self._closed = False
-        self._thread: Optional[threading.Thread] = None
-        if self.asynchronous:
-            self._thread = threading.Thread(target=self._work, name="semantic-worker", daemon=True)
-            self._thread.start()
+        self._thread = JobThread(self._run, "semantic-worker") if self.asynchronous else None
 
     @property
     def busy(self) -> bool:
-        return not self._idle.is_set()
+        return self._thread is not None and self._thread.busy
 
     def _run(self, job: SemanticJob) -> SemanticResult:
         self.scheduler.submit(job.index, job.timestamp, job.color)
@@ -106,44 +97,23 @@ class SemanticWorker:
         """Run ``job`` (now, or on the worker); False when the worker is busy (job dropped)."""
         if self._closed:
             raise RuntimeError("SemanticWorker.submit after close()")
+        self._unapplied.add(job.index)  # before the job can finish and be polled
         if not self.asynchronous:
-            self._unapplied.add(job.index)
             self._results.append(self._run(job))
-            self.submitted += 1
-            return True
-        if not self._idle.is_set():
+        elif not self._thread.submit(job):
+            self._unapplied.discard(job.index)
             self.dropped_busy += 1
             return False
-        self._idle.clear()
-        self._unapplied.add(job.index)
-        self._job = job
         self.submitted += 1
-        self._wake.set()
         return True
-
-    def _work(self) -> None:
-        while True:
-            self._wake.wait()
-            self._wake.clear()
-            job, self._job = self._job, None
-            if job is not None:
-                try:
-                    result = self._run(job)
-                    with self._lock:
-                        self._results.append(result)
-                except BaseException as err:  # handed to the loop by poll()/drain()
-                    with self._lock:
-                        self._error = err
-                finally:
-                    self._idle.set()
-            if self._closed:
-                return
 
     def poll(self) -> list[SemanticResult]:
         """Finished results (oldest first); never blocks."""
-        with self._lock:
-            out, self._results = self._results, []
-            error, self._error = self._error, None
+        out, self._results = self._results, []
+        error = None
+        if self._thread is not None:
+            done, error = self._thread.take()
+            out += done
         self._unapplied.difference_update(r.job.index for r in out)
         if error is not None:
             self._unapplied.clear()
@@ -156,7 +126,8 @@ class SemanticWorker:
 
     def drain(self) -> list[SemanticResult]:
         """Wait for the job in flight, then return every finished result."""
-        self._idle.wait()
+        if self._thread is not None:
+            self._thread.wait_idle()
         return self.poll()
 
     def close(self) -> None:
@@ -165,5 +136,4 @@ class SemanticWorker:
             return
         self._closed = True
         if self._thread is not None:
-            self._wake.set()
-            self._thread.join()
+            self._thread.close()

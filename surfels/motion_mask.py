@@ -1,7 +1,7 @@
 """Geometric motion evidence: which live pixels belong to something that moves (issue 12).
 
 A moving object corrupts the pose (its pixels pull the alignment) and smears into the map. The
-dynamic-SLAM paper (../shared/papers/dynamic-monocular-slam) masks moving regions before tracking
+dynamic-SLAM paper (dynamic monocular SLAM, see the README's Papers section) masks moving regions before tracking
 and mapping from motion evidence that camera motion and sensor noise do not explain, rather than
 from class priors alone (a chair pushed by a person is "static" by class but moves). Here the
 evidence is geometric and per frame, at the fusion resolution, after a first tracking pass:
