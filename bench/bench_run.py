@@ -37,14 +37,17 @@ import tempfile
 import time
 from pathlib import Path
 
-# Every method under the same OpenMP wait policy (children and the CLI subprocess inherit it):
-# the one ``import objectfusion`` sets for runs (see objectfusion/__init__.py), so the ratios
-# compare the run plumbing, not two wait policies.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-
 REPO = Path(__file__).resolve().parents[1]
 # This checkout's packages, not an installed copy's (the venv may hold another worktree's).
 sys.path.insert(0, str(REPO))
+
+# Every method under the same OpenMP waiting (children and the CLI subprocess inherit it): the one
+# ``import surfels`` / ``import objectfusion`` sets for runs (surfels/omp_wait.py), so the ratios
+# compare the run plumbing, not two wait policies. OMP_WAIT_POLICY / GOMP_SPINCOUNT in the
+# environment override it for every method (how the default was chosen).
+from surfels.omp_wait import bound_openmp_spinning  # noqa: E402
+
+bound_openmp_spinning()
 DEFAULT_TUM = REPO.parent / "shared" / "data" / "tum_fr1_xyz_250"
 
 RATIOS = (  # (name, numerator, denominator, target)
@@ -170,7 +173,8 @@ def main() -> None:
     methods = args.methods.split(",")
     ctx = mp.get_context("spawn")
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores (shared, loaded: "
-          f"load average {os.getloadavg()[0]:.1f} at start)")
+          f"load average {os.getloadavg()[0]:.1f} at start); OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')} "
+          f"GOMP_SPINCOUNT={os.environ.get('GOMP_SPINCOUNT')}")
     rounds = []
     for r in range(args.rounds):
         rows = {}

@@ -1,13 +1,14 @@
 """The ObjectFusion pipeline (the paper's Fig. 2), one frame at a time.
 
 Per frame: SLAM step (track + fuse). Frames selected by :mod:`objectfusion.keyframe_selection`
-(keyframes, or every n-th frame) go to the semantic stage (:mod:`objectfusion.semantic_worker`):
-the detector runs and its boxes are fused with the target maps using the pose and depth of the
-frame it was computed on (Algorithms 1-2), inline or on a worker thread. Each finished result is
-applied on the loop's thread at a frame boundary: the fused boxes label the surfels of the map
-(Algorithms 3-4, eq. 16-18). The labelled map is reprojected into that frame to give its class
-and instance masks, by the paper's two strategies: "global" (the whole map) and "active" (the
-active area only).
+(keyframes, or every n-th frame) go to the semantic stage (:mod:`objectfusion.semantic_worker`)
+with a render snapshot of the map at their pose (:mod:`objectfusion.semantic_view`): the
+detector runs, its boxes are fused with the target maps using the pose and depth of the frame it
+was computed on (Algorithms 1-2), and the labeller picks the surfels of the snapshot each box
+labels (Algorithms 3-4), inline or on a worker thread. Each finished result is applied on the
+loop's thread at a frame boundary: the observations are fused into the surfels' labels (eq.
+16-18), and the snapshot's index maps give that frame's class and instance masks, by the paper's
+two strategies: "global" (the whole map) and "active" (the active area only).
 
 The pipeline is a thin loop: each stage is one object with its own config, and the stages do not
 call each other. Every stage's time per frame goes into ``timings``.
@@ -26,7 +27,6 @@ from detection.scheduling import DetectionScheduler
 from detection.types import Detection
 from detection.vocabulary import class_name
 from surfels.camera import Intrinsics, RGBDFrame
-from surfels.render import render_map
 from surfels.slam import FrameResult, SurfelSLAM
 
 from objectfusion.config import RunConfig, slam_config
@@ -38,6 +38,8 @@ from objectfusion.labelling.map_channels import ensure_label_channels, label_sta
 from objectfusion.labelling.visibility import relabel_instances, rendered_target_fractions
 from objectfusion.labelling.segmentation import segment_render
 from objectfusion.keyframe_selection import FrameSelector
+from objectfusion.labelling.surfel_ids import SurfelIds
+from objectfusion.semantic_view import LabelFollowUp, take_view
 from objectfusion.semantic_worker import SemanticJob, SemanticResult, SemanticWorker
 from objectfusion.targets.boxes import Box
 from objectfusion.targets.target_map import (GlobalTargetMap, box_from_state, box_state, load_target_map_state,
@@ -97,13 +99,17 @@ class ObjectFusionPipeline:
         self.targets = GlobalTargetMap(config.targets)
         self.selector: Optional[FrameSelector] = None
         self.worker: Optional[SemanticWorker] = None
+        # Stable surfel ids for snapshots used after the map changed (asynchronous mode only).
+        self.surfel_ids: Optional[SurfelIds] = None
         if detector is not None:
             d = config.detection
             # Selection and threading are the semantic worker's; the scheduler filters and tags.
             self.scheduler = DetectionScheduler(_TimestampIdentity(detector) if by_timestamp else detector,
                                                 every_n=1, asynchronous=False, allow=d.allow, deny=d.deny)
             self.selector = FrameSelector(d, intrinsics)
-            self.worker = SemanticWorker(self.scheduler, self.targets, intrinsics, d.asynchronous)
+            self.worker = SemanticWorker(self.scheduler, self.targets, intrinsics, d.asynchronous,
+                                         follow_up=self._observe)
+            self.surfel_ids = SurfelIds() if d.asynchronous else None
         self.labeller = SemanticLabeller(config.labelling)
         # Pixels of detected people, pets, ... are left out of tracking and fusion (issue 12).
         self.class_prior = ClassPriorMasker(config.dynamic)
@@ -144,8 +150,11 @@ class ObjectFusionPipeline:
         # Detections only for frames with a trusted pose: their boxes are anchored through it.
         if result.tracking_ok and idle and self.selector.is_due(frame.index, result.pose, frame.depth):
             t1 = time.perf_counter()
+            view, index_rows = take_view(self.slam, result.pose, any(s != "global" for s in self.strategies),
+                                         self.surfel_ids)
             job = SemanticJob(frame.index, float(frame.timestamp), int(frame.extras.get("source_index", frame.index)),
-                              frame.color, frame.depth, result.pose.copy(), self._visible_fractions(result.pose))
+                              frame.color, frame.depth, result.pose.copy(), self._visible_fractions(index_rows),
+                              view=view)
             if self.worker.submit(job):
                 self.selector.accept(frame.index, result.pose)
             self.timings["detect_submit_ms"].append((time.perf_counter() - t1) * 1e3)
@@ -163,41 +172,51 @@ class ObjectFusionPipeline:
 
     # ------------------------------------------------------------------------------------------
 
-    def _visible_fractions(self, pose: np.ndarray) -> dict:
-        """Per target, the fraction of its labelled surfels that are front-most in a render of the
-        map at ``pose`` (T_wc): which targets the frame should show (the visibility confirmation).
-        Rendered at the map's own resolution; taken on the loop's thread when the job is submitted,
-        since the worker must not read the map while the loop changes it."""
-        render = render_map(self.slam.map, pose, self.slam.fuse_intrinsics, splat_max=self.slam.config.render.view_splat_max)
-        return rendered_target_fractions(label_state(self.slam.map), render.index, self.config.segmentation.min_probability)
+    def _visible_fractions(self, index_rows) -> dict:
+        """Per target, the fraction of its labelled surfels that are front-most in the render of
+        the map at the job's pose (``index_rows``: its index map, rows of the map now): which
+        targets the frame should show (the visibility confirmation). Taken on the loop's thread
+        when the job is submitted, since the worker must not read the map while the loop changes it."""
+        return rendered_target_fractions(label_state(self.slam.map), index_rows, self.config.segmentation.min_probability)
+
+    def _observe(self, job: SemanticJob, fused: list[Box]) -> LabelFollowUp:
+        """On the worker, after the target-map update: the moving targets' paths, and the label
+        observations of the static boxes on the job's render snapshot (Algorithm 3). Moving
+        targets are not labelled into the static map (their pixels are not in it: a box of
+        theirs would label the static surfels behind them)."""
+        dynamic = self.dynamic_tracks.update(fused, job.depth, job.pose, self.intrinsics, job.index, job.timestamp)
+        static_boxes = [b for b in fused if not self.dynamic_tracks.is_dynamic(b)]
+        # Boxes to the map's own resolution (the fusion resolution: one surfel per pixel there, so
+        # the render has no holes and costs 4x less than at 640x480 when fusion halves the frames).
+        scale = self.slam.fuse_intrinsics.width / self.intrinsics.width
+        obs = self.labeller.observe(job.view.index, job.view.vertex, scale_boxes(static_boxes, scale))
+        return LabelFollowUp(dynamic, obs)
 
     def _fuse(self, res: SemanticResult) -> ProcessedFrame:
-        """Apply a semantic result on the loop's thread: label the map through a render at the
-        result's frame pose, update the targets' geometry, and segment that frame."""
+        """Apply a semantic result on the loop's thread: fuse its label observations into the
+        map's surfels, update the targets' geometry, and segment its frame from its snapshot."""
         pending = res.job
         fused = res.fused
+        follow: LabelFollowUp = res.follow_up
+        view = pending.view
         self.timings["detector_ms"].append(res.detector_ms)
         self.timings["targets_ms"].append(res.targets_ms)
-        t0 = time.perf_counter()
+        self.timings["label_select_ms"].append(res.follow_up_ms)
+        t1 = time.perf_counter()
         self.class_prior.update_boxes(fused, pending.index)
-        dynamic = self.dynamic_tracks.update(fused, pending.depth, pending.pose, self.intrinsics, pending.index,
-                                             pending.timestamp)
-        # Moving targets are not labelled into the static map (their pixels are not in it: a box
-        # of theirs would label the static surfels behind them).
-        static_boxes = [b for b in fused if not self.dynamic_tracks.is_dynamic(b)]
         for b in fused:
             self._target_scores[b.target_id] = b.score
-        # Label through a render of the whole map at the detection frame's pose (Algorithm 3), at
-        # the map's own resolution (the fusion resolution: one surfel per pixel there, so the
-        # render has no holes and costs 4x less than at 640x480 when fusion halves the frames).
         surfel_map = self.slam.map
-        K_map = self.slam.fuse_intrinsics
-        render = render_map(surfel_map, pending.pose, K_map, splat_max=self.slam.config.render.view_splat_max)
         state = label_state(surfel_map)
-        t1 = time.perf_counter()
+        obs = follow.observations
+        if obs is not None and view.ids is not None:  # stable ids to the rows they have now
+            rows = view.rows(obs.rows, surfel_map)
+            keep = rows >= 0
+            obs = obs.select(keep)
+            obs.rows = rows[keep]
+        if obs is not None and len(obs.rows):
+            self.labeller.apply(state, obs)
         positions = surfel_positions(surfel_map)
-        self.labeller.update(state, positions, render.index, render.vertex,
-                             scale_boxes(static_boxes, K_map.width / self.intrinsics.width))
         # Targets take their 3D extent from all their labelled surfels, not just this view's.
         alive = {t.id for t in self.targets.targets}
         for g in map_target_geometries(state, positions, self.config.segmentation.min_probability):
@@ -210,18 +229,13 @@ class ObjectFusionPipeline:
         if merged:
             relabel_instances(state, merged)
         t2 = time.perf_counter()
-        self.timings["render_ms"].append((t1 - t0) * 1e3)
         self.timings["labelling_ms"].append((t2 - t1) * 1e3)
         out = ProcessedFrame(pending.index, pending.timestamp, pending.source_index, list(res.raw), fused,
-                             dynamic=dynamic, color=pending.color)
+                             dynamic=follow.dynamic, color=pending.color)
+        size = (self.intrinsics.height, self.intrinsics.width)
         for strategy in self.strategies:
-            if strategy == "global":
-                index = render.index
-            else:
-                index = render_map(surfel_map, pending.pose, K_map, mask=self.slam.active_mask(),
-                                   splat_max=self.slam.config.render.view_splat_max).index
+            index = view.rows(view.index if strategy == "global" else view.active, surfel_map)
             cls, inst = segment_render(index, state, self.config.segmentation)
-            size = (self.intrinsics.height, self.intrinsics.width)
             out.class_masks[strategy], out.instance_masks[strategy] = upsample_nearest(cls, size), upsample_nearest(inst, size)
         self.timings["segmentation_ms"].append((time.perf_counter() - t2) * 1e3)
         return out

@@ -5,22 +5,26 @@ A job is a snapshot of what the two steps need, taken when the frame is selected
 depth, pose and identity. The worker runs the detector (through a synchronous
 :class:`~detection.scheduling.DetectionScheduler`, for the class filter and frame tagging) and
 fuses the boxes into the :class:`~objectfusion.targets.target_map.GlobalTargetMap` with that
-frame's depth and pose (Algorithms 1-2). The labelling of the surfel map (Algorithms 3-4) and the
-segmentation masks are *not* done here: they read and write per-surfel channels of the map that
-the SLAM loop grows and compacts every frame, so they run on the loop's thread when the result is
-applied, at a frame boundary, against the map as it is then, rendered at the snapshot's pose.
+frame's depth and pose (Algorithms 1-2), then runs the pipeline's ``follow_up`` on the fused
+boxes: the half of the labelling (Algorithms 3-4) that reads only the job's render snapshot (which
+surfels each box labels). What writes the map's per-surfel channels (fusing those observations,
+eq. 16-18) and the segmentation masks read from them run on the loop's thread when the result is
+applied, at a frame boundary: the SLAM loop grows and compacts the map every frame, so the
+snapshot names surfels by stable ids (:mod:`objectfusion.labelling.surfel_ids`) that are turned
+into the rows they have then.
 
-Ownership of the target map: while a job is in flight only the worker touches it; the pipeline
-reads it (geometry updates, objects) only after :meth:`poll` / :meth:`drain` returned the job's
-result and before it submits the next one, and at most one job is in flight, so the two threads
-never use it at the same time.
+Ownership of the target map (and of what ``follow_up`` uses: the dynamic tracks, the labeller's
+random generator): while a job is in flight only the worker touches it; the pipeline reads it
+(geometry updates, objects) only after :meth:`poll` / :meth:`drain` returned the job's result and
+before it submits the next one, and at most one job is in flight, so the two threads never use it
+at the same time.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 
@@ -47,6 +51,8 @@ class SemanticJob:
     # Per target id, the fraction of its surfels front-most in the map rendered at ``pose`` (taken
     # on the loop's thread at submission: the visibility confirmation of the target map).
     rendered_fraction: Optional[dict] = None
+    # What ``follow_up`` needs of the map at ``pose`` (the pipeline's render snapshot), or None.
+    view: Any = None
 
 
 @dataclass
@@ -59,15 +65,20 @@ class SemanticResult:
     fused: list[Box]
     detector_ms: float
     targets_ms: float
+    # ``follow_up(job, fused)``'s return value (None without one) and its milliseconds.
+    follow_up: Any = None
+    follow_up_ms: float = 0.0
 
 
 class SemanticWorker:
     """Detection + target-map update, inline (``asynchronous=False``: :meth:`submit` returns after
     the job ran) or on one worker thread (at most one job in flight; :meth:`submit` refuses a job
-    while busy). Errors on the worker are re-raised by the next :meth:`poll` / :meth:`drain`."""
+    while busy). Errors on the worker are re-raised by the next :meth:`poll` / :meth:`drain`.
+    ``follow_up(job, fused boxes)``, when given, runs after the target-map update, on the same
+    thread; its result travels in :attr:`SemanticResult.follow_up`."""
 
     def __init__(self, scheduler: DetectionScheduler, targets: GlobalTargetMap, intrinsics: Intrinsics,
-                 asynchronous: bool) -> None:
+                 asynchronous: bool, follow_up: Optional[Callable[[SemanticJob, list], Any]] = None) -> None:
         if scheduler.asynchronous or scheduler.every_n != 1:
             raise ValueError("SemanticWorker needs a synchronous DetectionScheduler with every_n=1 "
                              "(frame selection and threading are the worker's)")
@@ -75,6 +86,7 @@ class SemanticWorker:
         self.targets = targets
         self.intrinsics = intrinsics
         self.asynchronous = bool(asynchronous)
+        self.follow_up = follow_up
         self.submitted = self.dropped_busy = 0
         self._results: list[SemanticResult] = []  # results of inline jobs, until polled
         self._unapplied: set[int] = set()  # frames submitted whose results poll() has not returned
@@ -91,7 +103,10 @@ class SemanticWorker:
         t0 = time.perf_counter()
         fused = self.targets.update(batch.detections, job.depth, job.pose, self.intrinsics, job.index,
                                     rendered_fraction=job.rendered_fraction)
-        return SemanticResult(job, list(batch.detections), fused, batch.ms, (time.perf_counter() - t0) * 1e3)
+        t1 = time.perf_counter()
+        extra = self.follow_up(job, fused) if self.follow_up is not None else None
+        return SemanticResult(job, list(batch.detections), fused, batch.ms, (t1 - t0) * 1e3, extra,
+                              (time.perf_counter() - t1) * 1e3)
 
     def submit(self, job: SemanticJob) -> bool:
         """Run ``job`` (now, or on the worker); False when the worker is busy (job dropped)."""

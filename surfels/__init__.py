@@ -3,13 +3,12 @@
 Independent of the ``objectfusion`` and ``detection`` packages.
 """
 
-import os
+from surfels.omp_wait import bound_openmp_spinning
 
-# torch's OpenMP workers spin-wait between the many small kernels of a frame. When the cores are
-# shared (a detector thread, a viewer, other processes) that spinning starves the real work:
-# measured here on 2 cores under load, 0.24 frames/s spinning vs 1.6 frames/s passive. This must
-# be set before torch is first imported; a value the user already set is kept.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# torch's OpenMP threads wait between the many small kernels of a frame by spinning a bounded
+# time, then sleeping (surfels/omp_wait.py says why and how it was measured). libgomp reads this
+# once, when torch loads, so it is set before anything here imports torch; a user's setting is kept.
+bound_openmp_spinning()
 
 from surfels.camera import Intrinsics, RGBDFrame, backproject, project, transform_points
 from surfels.config import FusionConfig, MapConfig, RenderConfig, SLAMConfig

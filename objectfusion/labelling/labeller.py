@@ -406,27 +406,59 @@ class SemanticLabeller:
         A surfel selected by several boxes takes one observation this frame: object evidence
         before background, then the smaller box (nested boxes: the cup inside the table's box).
         """
+        label_boxes = [as_label_box(raw) for raw in boxes]
+        obs = self.observe(index, vertex, label_boxes)
+        if obs is None:
+            return []
+        self.apply(state, obs)
+        if positions is None:
+            return []
+        class_of = {b.target_id: b.class_id for b in label_boxes}
+        frame_tid = np.where(obs.labels != BACKGROUND, obs.target_ids, 0)
+        rows = obs.rows
+        return target_geometries(_np(positions)[rows] if positions.device.type == "cpu" else
+                                 positions[torch.from_numpy(rows).to(positions.device)], frame_tid, class_of)
+
+    def observe(self, index, vertex, boxes: Sequence[Any]) -> "LabelObservations | None":
+        """The first half of :meth:`update`, which reads only the render and the boxes (not the
+        label state): which surfels each box labels and with what, one observation per surfel; None
+        when no box selects any surfel. The ids in ``index`` are returned as they are (any ids
+        that order like the map's rows work, e.g. stable surfel ids: see
+        :mod:`objectfusion.labelling.surfel_ids`). Draws from :attr:`rng`."""
         cfg = self.cfg
         idx_np = index.cpu().numpy() if isinstance(index, torch.Tensor) else np.asarray(index)
         ver_np = vertex.cpu().numpy() if isinstance(vertex, torch.Tensor) else np.asarray(vertex)
         label_boxes = [as_label_box(raw) for raw in boxes]
         if not label_boxes:
-            return []
+            return None
         xyxy = [b.xyxy for b in label_boxes]
         if cfg.cluster.backend == "scipy":
             sel = select_frame_surfels(idx_np, ver_np, xyxy, cfg, self.rng)
         else:  # the batched clustering is scipy's cKDTree; other backends go box by box
             sel = select_frame_surfels_per_box(idx_np, ver_np, xyxy, cfg, self.rng)
         if not len(sel.rows):
-            return []
-        rows, labels, strengths, tids = resolve_observations(sel, label_boxes, cfg)
-        fuse_observations(state, rows, labels, strengths, cfg, tids)
-        if positions is None:
-            return []
-        class_of = {b.target_id: b.class_id for b in label_boxes}
-        frame_tid = np.where(labels != BACKGROUND, tids, 0)
-        return target_geometries(_np(positions)[rows] if positions.device.type == "cpu" else
-                                 positions[torch.from_numpy(rows).to(positions.device)], frame_tid, class_of)
+            return None
+        return LabelObservations(*resolve_observations(sel, label_boxes, cfg))
+
+    def apply(self, state: LabelState, obs: "LabelObservations") -> None:
+        """The second half of :meth:`update`: fuse the observations into the label state (eq.
+        16-18); ``obs.rows`` must be rows of ``state``."""
+        fuse_observations(state, obs.rows, obs.labels, obs.strengths, self.cfg, obs.target_ids)
+
+
+@dataclass
+class LabelObservations:
+    """One frame's label evidence: surfel rows (M,) int64 sorted unique, labels (M,) int64 (class
+    id or BACKGROUND), strengths (M,) float32, target ids (M,) int64 (0 for background)."""
+
+    rows: np.ndarray
+    labels: np.ndarray
+    strengths: np.ndarray
+    target_ids: np.ndarray
+
+    def select(self, keep: np.ndarray) -> "LabelObservations":
+        """The observations where ``keep`` (M,) bool is True."""
+        return LabelObservations(self.rows[keep], self.labels[keep], self.strengths[keep], self.target_ids[keep])
 
 
 def _unique_first(key: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

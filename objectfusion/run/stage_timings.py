@@ -21,7 +21,7 @@ def stage_summary(timings: dict[str, list[float]], reader: FramePrefetcher, writ
     ``segmentation``), ``write`` (a processed frame's images, on the writer thread), ``write_wait``
     (the loop blocked on a full write queue), and the end-of-run writes in ``finish_ms`` (once)."""
     out = {"read": _mean(reader.read_ms), "read_wait": _mean(reader.wait_ms)}
-    for key in ("slam", "detect_submit", "detector", "targets", "labelling", "segmentation", "semantic_apply"):
+    for key in ("slam", "detect_submit", "detector", "targets", "label_select", "labelling", "segmentation"):
         if timings.get(f"{key}_ms"):
             out[key] = _mean(timings[f"{key}_ms"])
     out["write"] = _mean(writer.write_ms)

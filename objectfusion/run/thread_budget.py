@@ -41,4 +41,13 @@ def apply_thread_budget(runtime: RuntimeConfig, asynchronous_detection: bool) ->
     if torch.get_num_threads() != n_torch:
         torch.set_num_threads(n_torch)
     cv2.setNumThreads(n_cv)
-    return ThreadBudget(n_torch, n_cv, n_onnx, os.environ.get("OMP_WAIT_POLICY", "(OpenMP default)"))
+    return ThreadBudget(n_torch, n_cv, n_onnx, _omp_waiting())
+
+
+def _omp_waiting() -> str:
+    """How OpenMP threads wait, as set in the environment (surfels/omp_wait.py)."""
+    policy = os.environ.get("OMP_WAIT_POLICY")
+    spin = os.environ.get("GOMP_SPINCOUNT")
+    if policy is None and spin is None:
+        return "(OpenMP default)"
+    return " ".join(f"{k}={v}" for k, v in (("OMP_WAIT_POLICY", policy), ("GOMP_SPINCOUNT", spin)) if v is not None)
