@@ -33,7 +33,7 @@ import platform
 import time
 from pathlib import Path
 
-import surfels  # noqa: F401  (sets OMP_WAIT_POLICY before torch loads)
+import surfels  # noqa: F401  (sets how OpenMP threads wait before torch loads; see surfels/omp_wait.py)
 import numpy as np
 
 from surfels import SLAMConfig, SurfelSLAM

@@ -2,7 +2,10 @@
 fusion and tracking on CUDA, against the CPU defaults, in one run; ATE of each on the TUM sample.
 
 Refuses to run (exit status 2, saying why) when torch sees no CUDA device: CI and the tests stay
-CPU-only, and a CPU-only figure under this name would be misleading.
+CPU-only, and a CPU-only figure under this name would be misleading. ``--device cpu`` is a dry run
+of the same code path on the CPU (the "gpu" rows with ``device=cpu``, no synchronisation), to
+check the script and its settings on a machine without a GPU; its figures are not GPU figures and
+say so.
 
 Rows (each a fresh engine / run, same frames):
 - ``slam_cpu_default``: ``SurfelSLAM`` with the CPU defaults (tracking and fusion at 320x240);
@@ -16,7 +19,7 @@ Rows (each a fresh engine / run, same frames):
 SLAM loops time ``torch.cuda.synchronize()``-d steps over frames decoded before timing; run rows
 report their ``summary.json`` frames/s (reading included).
 
-    .venv/bin/python bench/bench_gpu.py [--data DIR] [--frames N] [--rows ...] [--json OUT]
+    .venv/bin/python bench/bench_gpu.py [--data DIR] [--frames N] [--rows ...] [--device cuda|cpu] [--json OUT]
 """
 
 from __future__ import annotations
@@ -76,11 +79,15 @@ def main() -> int:
     ap.add_argument("--data", default=str(DEFAULT_TUM))
     ap.add_argument("--frames", type=int, default=None)
     ap.add_argument("--rows", default="slam_cpu_default,slam_gpu_fullres,run_gpu_fullres,run_cpu_default")
+    ap.add_argument("--device", choices=("cuda", "cpu"), default="cuda",
+                    help="cpu: dry run of the GPU rows on the CPU (checks the code path; not GPU figures)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     import torch
 
-    if not torch.cuda.is_available():
+    dry = args.device == "cpu"
+    fullres = [o.replace("=cuda", "=cpu") for o in FULLRES_GPU] if dry else FULLRES_GPU
+    if not dry and not torch.cuda.is_available():
         print("bench_gpu.py: torch sees no CUDA device (torch.cuda.is_available() is False); this benchmark "
               "measures the GPU path only. Run it on a machine with an NVIDIA GPU and a CUDA build of torch.",
               file=sys.stderr)
@@ -91,8 +98,12 @@ def main() -> int:
     from surfels.evaluation import ate_rmse
     from surfels.trajectory import read_tum_trajectory
 
-    det_device = "cuda" if "CUDAExecutionProvider" in ort.get_available_providers() else "cpu"
-    print(f"GPU: {torch.cuda.get_device_name(0)}; torch {torch.__version__}; onnxruntime detector on {det_device}")
+    det_device = "cuda" if not dry and "CUDAExecutionProvider" in ort.get_available_providers() else "cpu"
+    if dry:
+        print(f"DRY RUN on the CPU (--device cpu): the GPU rows' settings with device=cpu; these are not GPU "
+              f"figures. torch {torch.__version__}")
+    else:
+        print(f"GPU: {torch.cuda.get_device_name(0)}; torch {torch.__version__}; onnxruntime detector on {det_device}")
     ds = open_dataset(args.data, DatasetConfig(max_frames=args.frames))
     frames = [f for f in ds]
     for f in frames:
@@ -104,10 +115,10 @@ def main() -> int:
             (ts, poses), fps = _slam(frames, ds.intrinsics, [], cuda=False)
             extra = {}
         elif name == "slam_gpu_fullres":
-            (ts, poses), fps = _slam(frames, ds.intrinsics, FULLRES_GPU, cuda=True)
+            (ts, poses), fps = _slam(frames, ds.intrinsics, fullres, cuda=not dry)
             extra = {}
         elif name == "run_gpu_fullres":
-            (ts, poses), fps, s = _run(args.data, args.frames, FULLRES_GPU + [f"detection.device={det_device}"])
+            (ts, poses), fps, s = _run(args.data, args.frames, fullres + [f"detection.device={det_device}"])
             extra = {"stages_ms": s.get("stages_ms"), "processed_frames": s["processed_frames"]}
         elif name == "run_cpu_default":
             (ts, poses), fps, s = _run(args.data, args.frames, [])
@@ -120,7 +131,8 @@ def main() -> int:
     for name, r in rows.items():
         ratio = f", x{r['fps'] / ref['fps']:.2f} SLAM CPU default" if ref else ""
         print(f"{name}: {r['fps']:.1f} frames/s, ATE {r['ate_rmse_m'] * 1e3:.1f} mm{ratio}")
-    print("targets: slam_gpu_fullres >= 60 frames/s, run_gpu_fullres >= 30 frames/s, ATE no worse than CPU")
+    print("targets: slam_gpu_fullres >= 60 frames/s, run_gpu_fullres >= 30 frames/s, ATE no worse than CPU"
+          + (" (DRY RUN on the CPU: not comparable with them)" if dry else ""))
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
     return 0

@@ -35,7 +35,7 @@ import time
 import traceback
 from pathlib import Path
 
-import surfels  # noqa: F401  (sets OMP_WAIT_POLICY before torch loads; see surfels/__init__.py)
+import surfels  # noqa: F401  (sets how OpenMP threads wait before torch loads; see surfels/omp_wait.py)
 import cv2
 import numpy as np
 import torch

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-import surfels  # noqa: F401  (sets OMP_WAIT_POLICY before torch loads; see surfels/__init__.py)
+import surfels  # noqa: F401  (sets how OpenMP threads wait before torch loads; see surfels/omp_wait.py)
 import torch
 
 # Two cores: keep torch from oversubscribing when several test modules use it.

@@ -116,15 +116,23 @@ def class_palette() -> np.ndarray:
     return np.vstack([[0, 0, 0], (np.array(cols) * 255).round()]).astype(np.uint8)
 
 
+_PALETTE = class_palette()
+
+
 def colorize(class_mask: np.ndarray, instance_mask: np.ndarray | None = None, image: np.ndarray | None = None,
              alpha: float = 0.6) -> np.ndarray:
     """HxWx3 uint8 RGB preview: class colours (instance boundaries drawn white when given),
     blended over ``image`` (HxWx3 uint8 RGB) with weight ``alpha`` where labelled."""
-    prev = class_palette()[class_mask]
+    palette = _PALETTE
     labelled = class_mask > 0
     if image is not None:
-        blend = (alpha * prev + (1 - alpha) * image).astype(np.uint8)
-        prev = np.where(labelled[..., None], blend, image)
+        # Blended only where labelled (the same values as blending everywhere and picking; a
+        # run writes one preview per processed frame and strategy, on the writer thread).
+        prev = np.array(image, dtype=np.uint8, copy=True)
+        where = np.nonzero(labelled)
+        prev[where] = (alpha * palette[class_mask[where]] + (1 - alpha) * image[where]).astype(np.uint8)
+    else:
+        prev = palette[class_mask]
     if instance_mask is not None:
         edge = np.zeros(instance_mask.shape, dtype=bool)
         edge[:, 1:] |= instance_mask[:, 1:] != instance_mask[:, :-1]
