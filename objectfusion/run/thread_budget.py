@@ -4,6 +4,12 @@ Set once when a run starts. Each library defaults to one thread per core, and a 
 threads of its own busy at once (SLAM loop, frame reader, image writer, detection worker); on a
 2-core machine the defaults would put ~8 runnable threads on 2 cores, and torch's OpenMP pool,
 whose threads wait for each other at the end of every kernel, is slowed most by such contention.
+
+How those OpenMP threads wait cannot be set here: libgomp reads it from the environment once, when
+torch loads, so ``import surfels`` sets it (a bounded spin, ``GOMP_SPINCOUNT``; measurements in
+:mod:`surfels.omp_wait`) and :class:`ThreadBudget` only records it. onnxruntime's own pool never
+spins (``allow_spinning`` off in :mod:`detection.onnx_model`), so the detector's threads do not
+hold cores against torch's.
 """
 
 from __future__ import annotations
