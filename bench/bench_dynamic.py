@@ -121,7 +121,8 @@ def run_once(name: str, n: int, seed: int, masked: bool) -> dict:
            "retrack_ms": float(np.mean(retrack_ms)) if retrack_ms else 0.0, "retracked": retracked,
            "track_ms": float(np.mean(track_ms)) if track_ms else 0.0,
            "masked_share": float(np.mean(share)) if share else 0.0, "max_share": float(np.max(share)) if share else 0.0,
-           "mask_frames": int(np.count_nonzero(share)), "wall_s": wall}
+           "mask_frames": int(np.count_nonzero(share)), "wall_s": wall,
+           "coarse_skips": slam._masker.skipped if slam._masker is not None else 0}
     if seq is not None:
         res.update(map_vs_truth(slam, seq))
     return res
@@ -186,7 +187,7 @@ def main() -> None:
         return
     print(f"# bench_dynamic on {platform.node()} ({platform.processor() or platform.machine()}), frames={args.frames} seed={args.seed}")
     cols = ["data", "masked", "ate_mm", "fails", "mask_ms", "track_ms", "retrack_ms", "retracked", "masked_share", "max_share",
-            "mask_frames", "ghost",
+            "mask_frames", "coarse_skips", "ghost",
             "old_chair", "surfels", "wall_s"]
     print(" ".join(f"{c:>12}" for c in cols), flush=True)
     for name in args.data.split(","):

@@ -78,6 +78,11 @@ class MotionMaskConfig:
     moving_fraction: float = 0.02
     # A region that showed no motion for this many frames is released (it stopped moving).
     release_frames: int = 15
+    # First test a quarter of the pixels (every other row and column) when nothing is dynamic and
+    # skip the full test when no unexplained region of min_fraction could be there: a static
+    # scene then pays for two quarter-size reprojections (the full test is exact, the check has
+    # half the area as margin).
+    coarse_check: bool = True
     # A region must persist this many consecutive frames before it is masked (1 = at once).
     confirm_frames: int = 2
     # Motion is measured against the frame this many frames back (a ring buffer of depth maps and
@@ -133,28 +138,34 @@ class MotionMasker:
         self._streak = np.zeros((h, w), np.float32)
         self.mask = np.zeros((h, w), bool)
         self.last: MotionEvidence | None = None
+        # No pixel carries a history (never moved, no streak) and the mask is empty: the next
+        # frame may take the coarse early-out.
+        self._idle = True
+        self.skipped = 0  # frames that took the early-out (for benchmarks)
 
     # ---------------------------------------------------------------------------------- helpers
 
-    def _points(self, depth: np.ndarray) -> np.ndarray:
-        """(3, H, W) camera-frame points of an HxW depth map."""
-        return np.stack([depth * self._ray_x, depth * self._ray_y, depth])
-
     @staticmethod
-    def _sample(points_c: np.ndarray, T_ac: np.ndarray, K: Intrinsics, depth_a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Points (3, H, W) of camera c moved into camera a (T_ac) and projected: (their z in a,
-        camera a's depth at the nearest pixel, 0 where outside or behind)."""
+    def _sample(z: np.ndarray, rx: np.ndarray, ry: np.ndarray, T_ac: np.ndarray, K: Intrinsics,
+                depth_a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Live points with depth ``z`` (h, w) along the rays (rx (1, w), ry (h, 1): x / z and y / z
+        of camera c) moved into camera a (T_ac) and projected: (their z in a, camera a's depth at
+        the nearest pixel, 0 where outside or behind).
+
+        A point is z * (rx, ry, 1), so its k-th coordinate in a is z * (R[k,0] rx + R[k,1] ry +
+        R[k,2]) + t[k]: the bracket is an outer sum of a row and a column, three full-size
+        operations per coordinate.
+        """
         R, t = T_ac[:3, :3].astype(np.float32), T_ac[:3, 3].astype(np.float32)
-        x, y, zc = points_c
-        p = [R[k, 0] * x + R[k, 1] * y + R[k, 2] * zc + t[k] for k in range(3)]  # cheaper than tensordot
-        z = p[2]
-        ok = z > 1e-3
-        inv = np.float32(1.0) / np.where(ok, z, np.float32(1.0))
-        u = np.rint(K.fx * p[0] * inv + K.cx)
-        v = np.rint(K.fy * p[1] * inv + K.cy)
-        ok &= (u >= 0) & (u < depth_a.shape[1]) & (v >= 0) & (v < depth_a.shape[0])
-        idx = np.where(ok, v * depth_a.shape[1] + u, 0).astype(np.int64)
-        return z, np.where(ok, depth_a.reshape(-1)[idx], np.float32(0.0))
+        p = [z * ((R[k, 0] * rx + R[k, 2]) + R[k, 1] * ry) + t[k] for k in range(3)]
+        za = p[2]
+        behind = za <= 1e-3
+        inv = np.float32(1.0) / np.maximum(za, np.float32(1e-3))
+        u = np.float32(K.fx) * p[0] * inv + np.float32(K.cx)
+        v = np.float32(K.fy) * p[1] * inv + np.float32(K.cy)
+        u[behind] = -10.0  # outside: the border value
+        # nearest-pixel lookup, 0 outside the image
+        return za, cv2.remap(depth_a, u, v, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
     def _segments(self, depth: np.ndarray, normal: np.ndarray, valid: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
         """Smooth segments of the live frame: (count, labels HxW int32 with 0 = border, areas)."""
@@ -174,6 +185,48 @@ class MotionMasker:
         n, labels = cv2.connectedComponents(inner.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
         return n, labels, np.bincount(labels.ravel(), minlength=n)
 
+    def _evidence(self, z: np.ndarray, rx: np.ndarray, ry: np.ndarray, model, old,
+                  moving_too: bool) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """(front, moving or None, known) of live depths ``z`` along rays (rx, ry) (see the module
+        docstring, tests 1 and 2); model / old: (depth, T from this camera, intrinsics) or None."""
+        cfg = self.config
+        has = z > 0
+        tol_front = cfg.front_abs + cfg.front_rel * z
+        front = np.zeros(z.shape, bool)
+        known = np.zeros(z.shape, bool)  # a stable model surface to compare with
+        if model is not None:
+            z_in_m, z_model = self._sample(z, rx, ry, model[1], model[2], model[0])
+            known = has & (z_model > 0)
+            front = known & (z_model - z_in_m > tol_front)
+        moving = np.zeros(z.shape, bool) if moving_too else None
+        if old is not None:
+            z_in_o, z_old = self._sample(z, rx, ry, old[1], old[2], old[0])
+            seen = has & (z_old > 0)
+            if moving_too:
+                moving = seen & (np.abs(z_old - z_in_o) > cfg.move_abs + cfg.move_rel * z)
+            # appeared in front of what the older frame measured along the same ray
+            front |= seen & (z_old - z_in_o > tol_front)
+        return front, moving, known
+
+    def _may_hold_a_region(self, depth: np.ndarray, model, old, exclude: np.ndarray | None, min_px: int) -> bool:
+        """Whether the unexplained pixels of every other pixel in both directions could hold a
+        region of ``min_px`` pixels at full size: the test of the full path (close, open, count)
+        on a quarter of the pixels, with half the area as margin for the sampling."""
+        s = 2
+        front, _, _ = self._evidence(np.ascontiguousarray(depth[::s, ::s]), self._ray_x[:, ::s], self._ray_y[::s],
+                                     model, old, moving_too=False)
+        if exclude is not None:
+            front &= ~exclude[::s, ::s]
+        if np.count_nonzero(front) < min_px / (2 * s * s):
+            return False
+        k3 = np.ones((3, 3), np.uint8)
+        blob = cv2.morphologyEx(front.view(np.uint8), cv2.MORPH_CLOSE, k3)
+        r = max(0, self.config.open_px // s)
+        if r:
+            blob = cv2.morphologyEx(blob, cv2.MORPH_OPEN, np.ones((2 * r + 1,) * 2, np.uint8))
+        n, _, st, _ = cv2.connectedComponentsWithStats(blob, connectivity=8, ltype=cv2.CV_32S)
+        return n > 1 and int(st[1:, cv2.CC_STAT_AREA].max()) >= min_px / (2 * s * s)
+
     # ---------------------------------------------------------------------------------- update
 
     def update(self, depth: np.ndarray, normal: np.ndarray, valid: np.ndarray, T_wc: np.ndarray,
@@ -192,32 +245,30 @@ class MotionMasker:
         cfg = self.config
         h, w = depth.shape
         depth = np.ascontiguousarray(depth, np.float32)
-        pts = self._points(depth)
-        has = depth > 0
-
-        front = np.zeros((h, w), bool)
-        known = np.zeros((h, w), bool)  # a stable model surface to compare with
+        model = None
         if model_depth is not None and model_T_wc is not None:
-            K_m = model_intrinsics or self.intrinsics
-            T_mc = np.linalg.inv(model_T_wc) @ T_wc
             stable_depth = np.where(model_stable, model_depth, 0.0) if model_stable is not None else model_depth
-            z_in_m, z_model = self._sample(pts, T_mc, K_m, np.asarray(stable_depth, np.float32))
-            known = has & (z_model > 0)
-            front = known & (z_model - z_in_m > cfg.front_abs + cfg.front_rel * depth)
-
-        moving = np.zeros((h, w), bool)
+            model = (np.asarray(stable_depth, np.float32), np.linalg.inv(model_T_wc) @ T_wc,
+                     model_intrinsics or self.intrinsics)
+        old = None
         if self._history:
             old_depth, old_pose = self._history[0]
-            T_oc = np.linalg.inv(old_pose) @ T_wc
-            z_in_o, z_old = self._sample(pts, T_oc, self.intrinsics, old_depth)
-            seen = has & (z_old > 0)
-            moving = seen & (np.abs(z_old - z_in_o) > cfg.move_abs + cfg.move_rel * depth)
-            # appeared in front of what the older frame measured along the same ray
-            front |= seen & (z_old - z_in_o > cfg.front_abs + cfg.front_rel * depth)
+            old = (old_depth, np.linalg.inv(old_pose) @ T_wc, self.intrinsics)
+        min_px = max(1, int(cfg.min_fraction * h * w))
+        if self._idle and cfg.coarse_check and not self._may_hold_a_region(depth, model, old, exclude, min_px):
+            # Nothing was dynamic and no region of the size that could become a candidate is
+            # unexplained: the mask is empty and the carried state stays empty.
+            self._history.append((depth, np.asarray(T_wc, dtype=np.float64).copy()))
+            self.mask = np.zeros((h, w), bool)
+            self.last = None
+            self.skipped += 1
+            return self.mask
+
+        has = depth > 0
+        front, moving, known = self._evidence(depth, self._ray_x, self._ray_y, model, old, moving_too=True)
         if exclude is not None:
             front &= ~exclude
             moving &= ~exclude
-        min_px = max(1, int(cfg.min_fraction * h * w))
         k3 = np.ones((3, 3), np.uint8)
         k_carry = np.ones((2 * cfg.carry_radius + 1,) * 2, np.uint8)
         # Histories carried from the previous frame: frames since the pixel's region last moved
@@ -269,6 +320,7 @@ class MotionMasker:
         b_since[0], b_streak[0] = _NEVER, 0.0
         self._since_motion = b_since.astype(np.float32)[blobs]
         self._streak = b_streak.astype(np.float32)[blobs]
+        self._idle = not mask.any() and bool((b_since >= _NEVER).all()) and not b_streak.any()
         self._history.append((depth, np.asarray(T_wc, dtype=np.float64).copy()))
         self.mask = mask
         self.last = MotionEvidence(front=front, moving=moving, segments=labels, mask=mask)
