@@ -263,6 +263,11 @@ slam:
     moving_fraction: 0.02
     # A region that showed no motion for this many frames is released (it stopped moving).
     release_frames: 15
+    # First test a quarter of the pixels (every other row and column) when nothing is dynamic and
+    # skip the full test when no unexplained region of min_fraction could be there: a static scene
+    # then pays for two quarter-size reprojections (the full test is exact, the check has half the
+    # area as margin).
+    coarse_check: true
     # A region must persist this many consecutive frames before it is masked (1 = at once).
     confirm_frames: 2
     # Motion is measured against the frame this many frames back (a ring buffer of depth maps and
@@ -802,6 +807,16 @@ dynamic:
   # A kept box grows by this many pixels per frame on every side (at the frame's resolution; a
   # person crossing 1 m from the camera moves ~20 pixels per frame at 640x480).
   grow_px: 12.0
+  # Paths of dynamic targets (objectfusion.dynamic.paths): the target map may split one person
+  # into several targets (missed detections, a box that jumps when they turn), so a detection
+  # joins the path of the same class whose last position lies within track_gate_m +
+  # track_speed_mps * dt (dt: seconds since that position) ...
+  track_gate_m: 0.5
+  # ... the fastest a dynamic object is expected to move (walking: ~1.4 m/s) ...
+  track_speed_mps: 1.5
+  # ... as long as that path was seen within this many seconds (a longer gap starts a new path:
+  # the gate would then span the room).
+  track_gap_s: 3.0
 
 # OpenCV GrabCut inside each box (GC_INIT_WITH_RECT), one box at a time on a crop.
 grabcut:

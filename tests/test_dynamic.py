@@ -159,3 +159,46 @@ def test_dynamic_tracks_give_a_world_path_and_only_dynamic_classes():
     assert np.allclose(recs[0]["position_w"], [1.0 + x, 2.0 + y, 2.0], atol=0.02)
     obj = tracks.records()
     assert len(obj) == 1 and obj[0]["dynamic"] and obj[0]["path"][0][:2] == [0.2, 4]
+
+
+def test_one_person_split_into_targets_keeps_one_path_and_two_people_keep_two():
+    from surfels.camera import Intrinsics
+
+    K = Intrinsics(160, 120, 100.0, 100.0, 79.5, 59.5)
+    T = np.eye(4)
+
+    @dataclass
+    class _Fused(_Box):
+        target_id: int = 7
+        class_id: int = 0
+        in_view: bool = True
+
+    def scene(*columns):
+        """Depth with a person 1.5 m away at each column range (a wall at 3 m behind)."""
+        d = np.full((120, 160), 3.0, np.float32)
+        for c0 in columns:
+            d[30:100, c0: c0 + 20] = 1.5
+        return d
+
+    tracks = DynamicTracks(ClassPriorConfig())
+    # a person sits still (columns 20..39, x = -0.69 m); another stands 1.8 m to the right
+    tracks.update([_Fused(10, 20, 40, 90, "person", target_id=7), _Fused(130, 20, 30, 90, "person", target_id=8)],
+                  scene(20, 140), T, K, frame=0, timestamp=0.0)
+    # the target map loses the sitting person and starts target 9 on it; the other is missed
+    recs = tracks.update([_Fused(12, 20, 40, 90, "person", target_id=9)], scene(22), T, K, frame=8, timestamp=1.0)
+    assert recs[0]["path_id"] == 7
+    # both again, the standing one as a new target 10 near where 8 was: joins 8's path
+    tracks.update([_Fused(12, 20, 40, 90, "person", target_id=9), _Fused(128, 20, 30, 90, "person", target_id=10)],
+                  scene(22, 138), T, K, frame=16, timestamp=2.0)
+    paths = {r["id"]: r for r in tracks.records()}
+    assert sorted(paths) == [7, 8]
+    assert paths[7]["target_ids"] == [7, 9] and len(paths[7]["path"]) == 3
+    assert paths[8]["target_ids"] == [8, 10] and len(paths[8]["path"]) == 2
+    # a person seen again after a gap longer than track_gap_s is a new path
+    late = 2.0 + ClassPriorConfig().track_gap_s + 1.0
+    recs = tracks.update([_Fused(12, 20, 40, 90, "person", target_id=11)], scene(22), T, K, frame=200, timestamp=late)
+    assert recs[0]["path_id"] == 11 and len(tracks.records()) == 3
+    # checkpoints keep the target-to-path map
+    again = DynamicTracks(ClassPriorConfig())
+    again.load_state_dict(tracks.state_dict())
+    assert again.records() == tracks.records()

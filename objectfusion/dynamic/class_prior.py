@@ -40,6 +40,16 @@ class ClassPriorConfig:
     # A kept box grows by this many pixels per frame on every side (at the frame's resolution; a
     # person crossing 1 m from the camera moves ~20 pixels per frame at 640x480).
     grow_px: float = 12.0
+    # Paths of dynamic targets (objectfusion.dynamic.paths): the target map may split one person
+    # into several targets (missed detections, a box that jumps when they turn), so a detection
+    # joins the path of the same class whose last position lies within track_gate_m +
+    # track_speed_mps * dt (dt: seconds since that position) ...
+    track_gate_m: float = 0.5
+    # ... the fastest a dynamic object is expected to move (walking: ~1.4 m/s) ...
+    track_speed_mps: float = 1.5
+    # ... as long as that path was seen within this many seconds (a longer gap starts a new path:
+    # the gate would then span the room).
+    track_gap_s: float = 3.0
 
 
 def class_prior_mask(boxes, depth: np.ndarray, config: ClassPriorConfig, grow: float = 0.0) -> np.ndarray:
