@@ -223,3 +223,27 @@ def test_run_without_map_file_still_shows_cameras(tmp_path):
         assert "Export failed" in v.gui_export_status.content and "10 surfels" in v.gui_export_status.content
     finally:
         v.stop()
+
+
+def test_dynamic_objects_are_drawn_as_their_paths(tmp_path):
+    import json
+
+    write_demo_run(tmp_path, n_frames=3, spacing=0.1)
+    objs = json.loads((tmp_path / "objects.json").read_text())
+    path = [[0.0, 0, 0.0, 0.0, 2.0], [0.5, 8, 0.4, 0.0, 2.0], [1.0, 16, 0.8, 0.1, 2.0]]
+    objs["objects"].append({"id": 9, "class_name": "person", "class_id": 0, "score": 0.8, "n_surfels": 0,
+                            "dynamic": True, "center": path[-1][2:], "path": path})
+    (tmp_path / "objects.json").write_text(json.dumps(objs))
+    v = RunViewer(tmp_path, port=0).start()
+    try:
+        assert 9 in v.gui_objects and 9 not in v.object_layer._handles  # a row, but no box
+        frame, line, points, label = v.dynamic_layer._handles[9]
+        np.testing.assert_allclose(line.points, [[path[0][2:], path[1][2:]], [path[1][2:], path[2][2:]]], atol=1e-6)
+        np.testing.assert_allclose(points.points, [p[2:] for p in path], atol=1e-6)
+        assert "person #9" in label.text and np.allclose(label.position, path[-1][2:])
+        assert [o for o in v.dynamic_layer.paths] == [9]  # static objects have no path
+        v.gui_objects[9].value = False
+        v._apply_object_visibility()
+        assert frame.visible is False
+    finally:
+        v.stop()

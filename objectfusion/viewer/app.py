@@ -21,7 +21,8 @@ from objectfusion.run_folder.read import FrameDetections, ObjectRecord, RunFolde
 from objectfusion.viewer.colors import COLOR_MODES
 from objectfusion.viewer.config import ViewerConfig
 from objectfusion.viewer.images import draw_detections, fit_width, read_rgb
-from objectfusion.viewer.layers import MapCloud, ObjectLayer, TrajectoryLayer, up_direction, vertical_fov
+from objectfusion.viewer.layers import (DynamicPathLayer, MapCloud, ObjectLayer, TrajectoryLayer, is_dynamic, up_direction,
+                                       vertical_fov)
 
 log = logging.getLogger(__name__)
 
@@ -129,6 +130,7 @@ class RunViewer:
 
         self.cloud = MapCloud(self.server, self.config)
         self.object_layer = ObjectLayer(self.server, self.config.box_padding_m)
+        self.dynamic_layer = DynamicPathLayer(self.server)
         fov, aspect = vertical_fov(summary, self.config)
         self.trajectory = TrajectoryLayer(self.server, self.config, fov, aspect)
         self.full_size = self._frame_size(summary, aspect)
@@ -173,7 +175,9 @@ class RunViewer:
 
     def _build_object_gui(self) -> None:
         gui = self.server.gui
-        self.object_layer.set_objects(self.objects, self.cloud.point_size)
+        # Moving objects have no surfels (they are kept out of the map): their paths are drawn.
+        self.object_layer.set_objects([o for o in self.objects if not is_dynamic(o)], self.cloud.point_size)
+        self.dynamic_layer.set_objects(self.objects)
         self.gui_objects: dict[int, object] = {}
         with gui.add_folder("Objects"):
             if not self.objects:
@@ -193,6 +197,7 @@ class RunViewer:
         hidden = {oid for oid, cb in self.gui_objects.items() if not cb.value}
         for oid in self.gui_objects:
             self.object_layer.set_visible(oid, show_boxes and oid not in hidden)
+            self.dynamic_layer.set_visible(oid, show_boxes and oid not in hidden)
         if hidden != self.cloud.hidden_instances:
             self.cloud.set_hidden_instances(hidden)
 

@@ -2,6 +2,7 @@
 
 - ``/map/surfels``            the surfel cloud (:class:`MapCloud`)
 - ``/objects/<class>_<id>/``  box and label of each object (:class:`ObjectLayer`)
+- ``/dynamic/<class>_<id>/``  path and label of each moving object (:class:`DynamicPathLayer`)
 - ``/cameras/trajectory``     the camera path; ``/cameras/frame_000123`` frustums (:class:`TrajectoryLayer`)
 
 The layers hold no GUI; the apps (``app.RunViewer``, ``live.LiveView``) wire GUI controls to them.
@@ -183,6 +184,62 @@ class ObjectLayer:
             label_h = self.server.scene.add_label(f"{root}/label", f"{o.class_name} #{o.id} ({o.score:.2f})",
                                                   anchor="bottom-center")
             self._handles[o.id] = (frame, box_h, label_h)
+
+    def set_visible(self, object_id: int, visible: bool) -> None:
+        handles = self._handles.get(object_id)
+        if handles is not None:
+            handles[0].visible = bool(visible)
+
+
+def is_dynamic(obj: ObjectRecord) -> bool:
+    """Whether an objects.json entry is a moving object (``dynamic: true``, issue 12)."""
+    return bool(obj.extras.get("dynamic", False))
+
+
+def dynamic_path(obj: ObjectRecord) -> np.ndarray:
+    """(M, 3) world positions (metres) of a moving object's ``path`` rows ([timestamp, frame, x,
+    y, z], objects.json), in path order; (0, 3) when it has none."""
+    rows = obj.extras.get("path") or []
+    try:
+        pts = np.asarray([r[2:5] for r in rows], dtype=np.float64).reshape(-1, 3)
+    except (TypeError, ValueError, IndexError):
+        raise ValueError(f"objects.json object {obj.id}: path rows must be [timestamp, frame, x, y, z]") from None
+    return pts[np.isfinite(pts).all(axis=1)]
+
+
+class DynamicPathLayer:
+    """Per moving object: its path as a polyline ``/dynamic/<name>/path``, its positions as points
+    ``/dynamic/<name>/points`` and a label at the last position ``/dynamic/<name>/label``."""
+
+    def __init__(self, server: viser.ViserServer) -> None:
+        self.server = server
+        self._handles: dict[int, tuple] = {}
+        self.paths: dict[int, np.ndarray] = {}
+
+    def set_objects(self, objects: list[ObjectRecord]) -> None:
+        """Draw the paths of the dynamic ones among ``objects`` (others are ignored)."""
+        for oid in list(self._handles):
+            self._handles.pop(oid)[0].remove()
+        self.paths = {}
+        for o in objects:
+            pts = dynamic_path(o) if is_dynamic(o) else np.zeros((0, 3))
+            if len(pts) == 0:
+                continue
+            root = f"/dynamic/{o.name}"
+            color = _object_color(o)
+            frame = self.server.scene.add_frame(root, show_axes=False)
+            handles = [frame]
+            if len(pts) >= 2:
+                seg = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
+                handles.append(self.server.scene.add_line_segments(f"{root}/path", points=seg, colors=color,
+                                                                   thickness=3.0, thickness_units="screen"))
+            handles.append(self.server.scene.add_point_cloud(f"{root}/points", points=pts.astype(np.float32),
+                                                             colors=color, point_size=0.03, point_shape="circle",
+                                                             precision="float32"))
+            handles.append(self.server.scene.add_label(f"{root}/label", f"{o.class_name} #{o.id} (moving)",
+                                                       position=tuple(pts[-1]), anchor="bottom-center"))
+            self._handles[o.id] = tuple(handles)
+            self.paths[o.id] = pts
 
     def set_visible(self, object_id: int, visible: bool) -> None:
         handles = self._handles.get(object_id)
