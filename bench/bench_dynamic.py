@@ -162,6 +162,7 @@ def main() -> None:
     ap.add_argument("--data", default="walking,multi,tum")
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--modes", default="off,on", help="which runs: off (unmasked), on (masked), or both")
     args = ap.parse_args()
     if args.map_check:
         import torch
@@ -191,7 +192,7 @@ def main() -> None:
             "old_chair", "surfels", "wall_s"]
     print(" ".join(f"{c:>12}" for c in cols), flush=True)
     for name in args.data.split(","):
-        for masked in (False, True):
+        for masked in [m == "on" for m in args.modes.split(",")]:
             r = run_once(name, args.frames, args.seed, masked)
             print(" ".join(f"{(f'{r[c]:.3f}' if isinstance(r.get(c), float) else str(r.get(c, '-'))):>12}" for c in cols), flush=True)
 

@@ -310,7 +310,7 @@ class SurfelSLAM:
                 t = time.perf_counter()
                 extra = None
                 if cfg.fusion.free_space_stable_frames > 0:
-                    extra = stable_free_space_mask(self.map, fstats["index"], meas, pose, now, cfg.fusion, cfg.map,
+                    extra = stable_free_space_mask(self.map, self.fuse_intrinsics, meas, pose, now, cfg.fusion, cfg.map,
                                                    cfg.fusion.free_space_stable_frames, dyn)
                 stats["removed"] = clean_map(self.map, now, cfg.map, cfg.fusion, meas, fstats["index"], pose, extra)
                 stats["ms_clean"] = (time.perf_counter() - t) * 1e3

@@ -14,7 +14,6 @@ from surfels.config import FusionConfig, MapConfig
 from surfels.free_space import stable_free_space_mask
 from surfels.map import SurfelMap
 from surfels.preprocess import MeasurementBuilder
-from surfels.render import render_index
 from objectfusion.dynamic import ClassPriorConfig, ClassPriorMasker, DynamicTracks, class_prior_mask
 from tests.dynamic_scene import INTR, room_frames
 
@@ -101,9 +100,11 @@ def test_free_space_removal_deletes_the_stable_surfels_of_a_moved_object():
     K = INTR
     builder = MeasurementBuilder(K, fusion)
     m = SurfelMap(1024)
-    # a stable 0.4 m square at 1.5 m (an object) and a stable wall at 3 m, all seen by the camera
+    # a stable 0.4 m box at 1.5 m (an object: its near face and, 10 cm behind, its far face, seen
+    # earlier from behind and never the nearest surfel of its pixels) and a stable wall at 3 m
     ys, xs = np.meshgrid(np.linspace(-0.2, 0.2, 20), np.linspace(-0.2, 0.2, 20), indexing="ij")
-    obj = np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, 1.5)], 1)
+    near = np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, 1.5)], 1)
+    obj = np.concatenate([near, near + [0.0, 0.0, 0.1]])
     ys, xs = np.meshgrid(np.linspace(-1.5, 1.5, 40), np.linspace(-1.5, 1.5, 40), indexing="ij")
     wall = np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, 3.0)], 1)
     pts = torch.tensor(np.concatenate([obj, wall]), dtype=torch.float32)
@@ -116,22 +117,20 @@ def test_free_space_removal_deletes_the_stable_surfels_of_a_moved_object():
     gone = np.full((K.height, K.width), 3.0, np.float32)
     color = np.full((K.height, K.width, 3), 128, np.uint8)
     meas = builder.build(gone, color)
-    index = render_index(m, T, K)
     for frame in range(1, 5):
-        drop = stable_free_space_mask(m, index, meas, T, frame, fusion, map_cfg, frames=5)
+        drop = stable_free_space_mask(m, K, meas, T, frame, fusion, map_cfg, frames=5)
         assert not drop.any()  # not before 5 frames have seen through it
-    drop = stable_free_space_mask(m, index, meas, T, 5, fusion, map_cfg, frames=5)
-    hit_obj = drop[is_obj].float().mean()
-    assert hit_obj > 0.9 and not drop[~is_obj].any()
+    drop = stable_free_space_mask(m, K, meas, T, 5, fusion, map_cfg, frames=5)
+    assert drop[is_obj].all() and not drop[~is_obj].any()  # both faces go, the wall stays
     # an object that is still there is kept: the live depth shows it
     still = np.full((K.height, K.width), 3.0, np.float32)
     u = K.fx * obj[:, 0] / 1.5 + K.cx
     v = K.fy * obj[:, 1] / 1.5 + K.cy
-    still[int(v.min()) - 1: int(v.max()) + 2, int(u.min()) - 1: int(u.max()) + 2] = 1.5
+    still[int(v.min()) - 1: int(v.max()) + 2, int(u.min()) - 1: int(u.max()) + 2] = 1.5  # its far face is behind
     meas2 = builder.build(still, color)
     m.field("free_space_violations").zero_()
     for frame in range(6, 14):
-        assert not stable_free_space_mask(m, index, meas2, T, frame, fusion, map_cfg, frames=5).any()
+        assert not stable_free_space_mask(m, K, meas2, T, frame, fusion, map_cfg, frames=5).any()
 
 
 def test_dynamic_tracks_give_a_world_path_and_only_dynamic_classes():
