@@ -268,6 +268,11 @@ slam:
     # then pays for two quarter-size reprojections (the full test is exact, the check has half the
     # area as margin).
     coarse_check: true
+    # The re-solve without the masked pixels starts from the first pass's pose (when that pass
+    # succeeded) instead of the motion model's guess: the first pass already left out last frame's
+    # mask, so it is near the answer and Gauss-Newton converges in a few iterations; the jump
+    # tests still measure from the motion model's guess.
+    resolve_from_first_pass: true
     # A region must persist this many consecutive frames before it is masked (1 = at once).
     confirm_frames: 2
     # Motion is measured against the frame this many frames back (a ring buffer of depth maps and
@@ -807,6 +812,10 @@ dynamic:
   # A kept box grows by this many pixels per frame on every side (at the frame's resolution; a
   # person crossing 1 m from the camera moves ~20 pixels per frame at 640x480).
   grow_px: 12.0
+  # A box of any class whose central part (core_fraction of it) lies at least this much on the
+  # frame's dynamic mask shows a moving object (a chair being pushed): it labels nothing, since
+  # the map behind it holds the wall or floor, not the object. 0 = only dynamic classes skip.
+  moving_box_share: 0.5
   # Paths of dynamic targets (objectfusion.dynamic.paths): the target map may split one person
   # into several targets (missed detections, a box that jumps when they turn), so a detection
   # joins the path of the same class whose last position lies within track_gate_m +

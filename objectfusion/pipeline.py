@@ -32,6 +32,7 @@ from surfels.slam import FrameResult, SurfelSLAM
 from objectfusion.config import RunConfig, slam_config
 from objectfusion.dynamic.class_prior import ClassPriorMasker
 from objectfusion.dynamic.paths import DynamicTracks
+from objectfusion.dynamic.labelling_view import hide_dynamic_pixels, over_moving_pixels, paint_dynamic_objects
 from objectfusion.image_scale import scale_boxes, upsample_nearest
 from objectfusion.labelling.labeller import SemanticLabeller, map_target_geometries
 from objectfusion.labelling.map_channels import ensure_label_channels, label_state, surfel_positions
@@ -145,7 +146,8 @@ class ObjectFusionPipeline:
         if result.tracking_ok and idle and self.selector.is_due(frame.index, result.pose, frame.depth):
             t1 = time.perf_counter()
             job = SemanticJob(frame.index, float(frame.timestamp), int(frame.extras.get("source_index", frame.index)),
-                              frame.color, frame.depth, result.pose.copy(), self._visible_fractions(result.pose))
+                              frame.color, frame.depth, result.pose.copy(), self._visible_fractions(result.pose),
+                              dynamic_mask=None if self.slam.dynamic_mask is None else self.slam.dynamic_mask.copy())
             if self.worker.submit(job):
                 self.selector.accept(frame.index, result.pose)
             self.timings["detect_submit_ms"].append((time.perf_counter() - t1) * 1e3)
@@ -184,7 +186,9 @@ class ObjectFusionPipeline:
                                              pending.timestamp)
         # Moving targets are not labelled into the static map (their pixels are not in it: a box
         # of theirs would label the static surfels behind them).
-        static_boxes = [b for b in fused if not self.dynamic_tracks.is_dynamic(b)]
+        static_boxes = [b for b in fused if not self.dynamic_tracks.is_dynamic(b) and not over_moving_pixels(
+            b, pending.dynamic_mask, self.slam.fuse_intrinsics.width / self.intrinsics.width,
+            self.config.dynamic.core_fraction, self.config.dynamic.moving_box_share if self.config.dynamic.enabled else 0.0)]
         for b in fused:
             self._target_scores[b.target_id] = b.score
         # Label through a render of the whole map at the detection frame's pose (Algorithm 3), at
@@ -196,7 +200,7 @@ class ObjectFusionPipeline:
         state = label_state(surfel_map)
         t1 = time.perf_counter()
         positions = surfel_positions(surfel_map)
-        self.labeller.update(state, positions, render.index, render.vertex,
+        self.labeller.update(state, positions, hide_dynamic_pixels(render.index, pending.dynamic_mask), render.vertex,
                              scale_boxes(static_boxes, K_map.width / self.intrinsics.width))
         # Targets take their 3D extent from all their labelled surfels, not just this view's.
         alive = {t.id for t in self.targets.targets}
@@ -214,6 +218,10 @@ class ObjectFusionPipeline:
         self.timings["labelling_ms"].append((t2 - t1) * 1e3)
         out = ProcessedFrame(pending.index, pending.timestamp, pending.source_index, list(res.raw), fused,
                              dynamic=dynamic, color=pending.color)
+        # the frame's moving objects are drawn over the static map's reprojection
+        moving = [b for b in fused if self.dynamic_tracks.is_dynamic(b) and b.in_view and b.score >= self.config.dynamic.min_score]
+        by_target = {r["target_id"]: r["path_id"] for r in dynamic if r["path_id"] is not None}
+        moving_ids = [by_target.get(int(b.target_id), int(b.target_id)) for b in moving]
         for strategy in self.strategies:
             if strategy == "global":
                 index = render.index
@@ -223,6 +231,9 @@ class ObjectFusionPipeline:
             cls, inst = segment_render(index, state, self.config.segmentation)
             size = (self.intrinsics.height, self.intrinsics.width)
             out.class_masks[strategy], out.instance_masks[strategy] = upsample_nearest(cls, size), upsample_nearest(inst, size)
+            if moving:
+                paint_dynamic_objects(out.class_masks[strategy], out.instance_masks[strategy], moving, pending.depth,
+                                      self.config.dynamic, moving_ids)
         self.timings["segmentation_ms"].append((time.perf_counter() - t2) * 1e3)
         return out
 

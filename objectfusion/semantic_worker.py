@@ -47,6 +47,9 @@ class SemanticJob:
     # Per target id, the fraction of its surfels front-most in the map rendered at ``pose`` (taken
     # on the loop's thread at submission: the visibility confirmation of the target map).
     rendered_fraction: Optional[dict] = None
+    # HxW bool at the map's (fusion) resolution: the frame's pixels showing moving objects (the
+    # engine's dynamic mask), which must not label the static surfels rendered behind them.
+    dynamic_mask: Optional[np.ndarray] = None
 
 
 @dataclass

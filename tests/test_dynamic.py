@@ -201,3 +201,64 @@ def test_one_person_split_into_targets_keeps_one_path_and_two_people_keep_two():
     again = DynamicTracks(ClassPriorConfig())
     again.load_state_dict(tracks.state_dict())
     assert again.records() == tracks.records()
+
+
+def test_pixels_of_a_moving_object_label_nothing_and_its_pixels_are_painted_into_the_segmentation():
+    from objectfusion.dynamic.labelling_view import hide_dynamic_pixels, paint_dynamic_objects
+    from objectfusion.labelling.analytic_scene import AnalyticBox, look_at, raycast_view
+    from objectfusion.labelling.config import LabellingConfig, SegmentationConfig
+    from objectfusion.labelling.label_fusion import LabelState
+    from objectfusion.labelling.labeller import LabelBox, SemanticLabeller
+    from objectfusion.labelling.segmentation import segment_render
+    from surfels.camera import Intrinsics
+
+    K = Intrinsics(320, 240, 262.5, 262.5, 159.5, 119.5)
+    objects = [AnalyticBox((-0.35, -0.1, 0.0), (-0.15, 0.1, 0.30), 41, 1),  # cup
+               AnalyticBox((0.25, -0.15, 0.0), (0.40, 0.0, 0.22), 39, 3)]  # bottle
+    view = raycast_view(K, look_at((0.0, -1.0, 0.9), (0.0, 0.05, 0.1)), objects, wall_y=0.8)
+    boxes = [LabelBox(x0, y0, x1, y1, c, 0.9, t) for (x0, y0, x1, y1, c, t) in view.boxes]
+    # a person (not in the map) stood in front of the cup when the frame was taken
+    person = view.instance_mask == 1
+    for hidden in (False, True):
+        state = LabelState.empty(len(view.points))
+        index = torch.from_numpy(view.index)
+        if hidden:
+            index = hide_dynamic_pixels(index, person)
+        SemanticLabeller(LabellingConfig()).update(state, None, index, view.vertex, boxes)
+        cls, _ = segment_render(view.index, state, SegmentationConfig())
+        cup_labelled = float((cls[person] == 42).mean())
+        assert (cup_labelled < 0.01) if hidden else (cup_labelled > 0.9)
+        assert ((cls == 40) & (view.instance_mask == 3)).sum() > 0.9 * (view.instance_mask == 3).sum()  # bottle either way
+    assert hide_dynamic_pixels(index, None) is index
+    with pytest.raises(ValueError, match="labelling render"):
+        hide_dynamic_pixels(index, np.ones((10, 10), bool))
+
+    # the frame's segmentation shows the person's depth-refined pixels, not the wall behind them
+    depth = np.full((120, 160), 3.0, np.float32)
+    depth[30:100, 40:70] = 1.5
+    cls = np.full((120, 160), 61, np.uint8)
+    inst = np.full((120, 160), 5, np.int32)
+
+    @dataclass
+    class _Fused(_Box):
+        class_id: int = 0
+
+    paint_dynamic_objects(cls, inst, [_Fused(30, 20, 50, 90, "person")], depth, ClassPriorConfig(), [12])
+    person_px = np.zeros((120, 160), bool)
+    person_px[30:100, 40:70] = True
+    assert np.array_equal(cls == 1, person_px) and np.array_equal(inst == 12, person_px)
+    assert (cls[~person_px] == 61).all() and (inst[~person_px] == 5).all()
+
+
+def test_a_box_over_the_dynamic_mask_is_a_moving_object():
+    from objectfusion.dynamic.labelling_view import over_moving_pixels
+
+    dyn = np.zeros((60, 80), bool)  # the fusion resolution: half the frame's 160x120
+    dyn[10:40, 10:30] = True  # a chair being pushed, frame pixels x 20..59, y 20..79
+    chair = _Box(16, 16, 48, 68, "chair")  # around it, with a margin of background
+    assert over_moving_pixels(chair, dyn, 0.5, 0.5, 0.5)
+    assert not over_moving_pixels(_Box(100, 20, 40, 60, "chair"), dyn, 0.5, 0.5, 0.5)  # a static chair beside it
+    # half of the core covered: counts at min_share 0.5, not at 0.6; 0 switches the rule off
+    half = _Box(40, 20, 40, 60, "chair")  # core x 50..70 -> fusion 25..35, 5 of 10 columns moving
+    assert over_moving_pixels(half, dyn, 0.5, 0.5, 0.5) and not over_moving_pixels(half, dyn, 0.5, 0.5, 0.6)
+    assert not over_moving_pixels(chair, dyn, 0.5, 0.5, 0.0) and not over_moving_pixels(chair, None, 0.5, 0.5, 0.5)

@@ -40,6 +40,10 @@ class ClassPriorConfig:
     # A kept box grows by this many pixels per frame on every side (at the frame's resolution; a
     # person crossing 1 m from the camera moves ~20 pixels per frame at 640x480).
     grow_px: float = 12.0
+    # A box of any class whose central part (core_fraction of it) lies at least this much on the
+    # frame's dynamic mask shows a moving object (a chair being pushed): it labels nothing, since
+    # the map behind it holds the wall or floor, not the object. 0 = only dynamic classes skip.
+    moving_box_share: float = 0.5
     # Paths of dynamic targets (objectfusion.dynamic.paths): the target map may split one person
     # into several targets (missed detections, a box that jumps when they turn), so a detection
     # joins the path of the same class whose last position lies within track_gate_m +
