@@ -12,7 +12,7 @@ than 5 cm from every static surface and from the moved chair at its final place:
 smear) and ``old_chair`` surfels (inside the chair's box at its first place, more than 5 cm from
 the chair at its final place and from everything static).
 
-    .venv/bin/python bench/bench_dynamic.py [--data walking,multi,tum] [--frames 300] [--seed 0]
+    .venv/bin/python bench/bench_dynamic.py [--data walking,multi,tum] [--frames 300] [--seed 0] [--modes off,on] [--set KEY=VALUE]
 
 ``multi`` with the same seed is the person-free run of ``walking``'s camera path.
 
@@ -92,9 +92,23 @@ def map_vs_truth(slam: SurfelSLAM, seq) -> dict:
     return out
 
 
-def run_once(name: str, n: int, seed: int, masked: bool) -> dict:
+def apply_sets(cfg, sets: list[str]) -> None:
+    """``section.field=value`` overrides of a SLAMConfig (values parsed as Python literals)."""
+    import ast
+
+    for kv in sets:
+        key, value = kv.split("=", 1)
+        *path, last = key.split(".")
+        obj = cfg
+        for p in path:
+            obj = getattr(obj, p)
+        setattr(obj, last, ast.literal_eval(value))
+
+
+def run_once(name: str, n: int, seed: int, masked: bool, sets: list[str] = ()) -> dict:
     frames, K, gt_t, gt_P, seq = frames_of(name, n, seed)
     cfg = SLAMConfig()
+    apply_sets(cfg, list(sets))
     cfg.initial_pose = "ground_truth" if seq is not None else "identity"
     cfg.motion_mask.enabled = masked
     if not masked:
@@ -163,6 +177,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--modes", default="off,on", help="which runs: off (unmasked), on (masked), or both")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="SLAMConfig override for every run, e.g. motion_mask.resolve_from_first_pass=False")
     args = ap.parse_args()
     if args.map_check:
         import torch
@@ -193,7 +209,7 @@ def main() -> None:
     print(" ".join(f"{c:>12}" for c in cols), flush=True)
     for name in args.data.split(","):
         for masked in [m == "on" for m in args.modes.split(",")]:
-            r = run_once(name, args.frames, args.seed, masked)
+            r = run_once(name, args.frames, args.seed, masked, args.set)
             print(" ".join(f"{(f'{r[c]:.3f}' if isinstance(r.get(c), float) else str(r.get(c, '-'))):>12}" for c in cols), flush=True)
 
 

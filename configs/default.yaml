@@ -268,11 +268,6 @@ slam:
     # then pays for two quarter-size reprojections (the full test is exact, the check has half the
     # area as margin).
     coarse_check: true
-    # The re-solve without the masked pixels starts from the first pass's pose (when that pass
-    # succeeded) instead of the motion model's guess: the first pass already left out last frame's
-    # mask, so it is near the answer and Gauss-Newton converges in a few iterations; the jump
-    # tests still measure from the motion model's guess.
-    resolve_from_first_pass: true
     # A region must persist this many consecutive frames before it is masked (1 = at once).
     confirm_frames: 2
     # Motion is measured against the frame this many frames back (a ring buffer of depth maps and

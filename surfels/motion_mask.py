@@ -41,7 +41,6 @@ import cv2
 import numpy as np
 
 from surfels.camera import Intrinsics
-from surfels.trajectory import rotation_angle_deg
 
 _NEVER = 1 << 20  # "frames since motion" of a pixel that never showed motion
 
@@ -84,11 +83,6 @@ class MotionMaskConfig:
     # scene then pays for two quarter-size reprojections (the full test is exact, the check has
     # half the area as margin).
     coarse_check: bool = True
-    # The re-solve without the masked pixels starts from the first pass's pose (when that pass
-    # succeeded) instead of the motion model's guess: the first pass already left out last
-    # frame's mask, so it is near the answer and Gauss-Newton converges in a few iterations; the
-    # jump tests still measure from the motion model's guess.
-    resolve_from_first_pass: bool = True
     # A region must persist this many consecutive frames before it is masked (1 = at once).
     confirm_frames: int = 2
     # Motion is measured against the frame this many frames back (a ring buffer of depth maps and
@@ -332,18 +326,3 @@ class MotionMasker:
         self.last = MotionEvidence(front=front, moving=moving, segments=labels, mask=mask)
         return mask
 
-
-def resolve_without(track, frame, depth_f, color_f, render, T_init: np.ndarray, first, exclude: np.ndarray,
-                    from_first_pass: bool):
-    """Tracking solved again without the ``exclude`` pixels: ``track(frame, depth_f, color_f,
-    render, T_start, exclude)`` (surfels.slam.SurfelSLAM._track) started at the first pass's pose
-    (``first``, a TrackingResult) when it succeeded and ``from_first_pass`` is set, else at the
-    motion model's ``T_init``. The result's jump statistics are measured from ``T_init`` either
-    way, so the tracking trust tests see the same quantity as for a single pass."""
-    start = np.asarray(first.T_wc, dtype=np.float64) if (from_first_pass and first.ok) else T_init
-    res = track(frame, depth_f, color_f, render, start, exclude)
-    if start is not T_init and "translation_jump_m" in res.stats:
-        delta = np.linalg.inv(T_init) @ np.asarray(res.stats.get("T_wc_estimate", res.T_wc), dtype=np.float64)
-        res.stats["translation_jump_m"] = float(np.linalg.norm(delta[:3, 3]))
-        res.stats["rotation_jump_deg"] = rotation_angle_deg(delta[:3, :3])
-    return res

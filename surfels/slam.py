@@ -36,7 +36,7 @@ from surfels.config import SLAMConfig
 from surfels.free_space import stable_free_space_mask
 from surfels.fusion import SurfelFusion, clean_map
 from surfels.map import SurfelMap
-from surfels.motion_mask import MotionMasker, resolve_without
+from surfels.motion_mask import MotionMasker
 from surfels.preprocess import MeasurementBuilder, downsample_frame, fusion_intrinsics, fusion_levels
 from surfels.pyramid import level_intrinsics
 from surfels.records import MapRender
@@ -263,8 +263,7 @@ class SurfelSLAM:
                 if int(new.sum()) >= max(1, int(cfg.motion_mask.min_fraction * new.size)):
                     t = time.perf_counter()
                     excl = mask if prior is None else (mask | prior)
-                    res2 = resolve_without(self._track, frame, depth_f, color_f, render, init, res, excl,
-                                           cfg.motion_mask.resolve_from_first_pass)
+                    res2 = self._track(frame, depth_f, color_f, render, init, excl)
                     if res2.ok:
                         res = res2
                     stats["ms_dynamic"] += (time.perf_counter() - t) * 1e3

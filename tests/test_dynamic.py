@@ -18,10 +18,11 @@ from objectfusion.dynamic import ClassPriorConfig, ClassPriorMasker, DynamicTrac
 from tests.dynamic_scene import INTR, room_frames
 
 
-def _run(frames, masked: bool) -> tuple[SurfelSLAM, list[float]]:
+def _run(frames, masked: bool, coarse_check: bool = True) -> tuple[SurfelSLAM, list[float]]:
     cfg = SLAMConfig()
     cfg.initial_pose = "ground_truth"
     cfg.motion_mask.enabled = masked
+    cfg.motion_mask.coarse_check = coarse_check
     slam = SurfelSLAM(cfg, INTR)
     share = []
     for f in frames:
@@ -52,12 +53,17 @@ def test_a_moving_box_is_masked_and_leaves_no_surfels():
     # the box covers ~10 % of the view: once confirmed it is masked in every frame
     assert min(share[5:]) > 0.05
     assert _max_error(slam, frames) < 0.003
+    # the quarter-size early-out never changes the mask: the full test on every frame gives the same
+    _, share_full = _run(frames, masked=True, coarse_check=False)
+    assert share_full == share
 
 
 def test_a_static_sequence_keeps_the_motion_mask_empty():
     frames, _, static, _ = room_frames(40, box_speed=None, camera_moves=True)
     slam, share = _run(frames, masked=True)
     assert max(share) < 0.002
+    # nothing moves: after the first frames the full test is skipped
+    assert slam._masker.skipped >= 30
     assert _ghosts(slam, static) == 0
     assert _max_error(slam, frames) < 0.003
 
