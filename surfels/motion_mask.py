@@ -78,10 +78,10 @@ class MotionMaskConfig:
     moving_fraction: float = 0.02
     # A region that showed no motion for this many frames is released (it stopped moving).
     release_frames: int = 15
-    # First test a quarter of the pixels (every other row and column) when nothing is dynamic and
-    # skip the full test when no unexplained region of min_fraction could be there: a static
-    # scene then pays for two quarter-size reprojections (the full test is exact, the check has
-    # half the area as margin).
+    # When last frame's mask was empty, first test a quarter of the pixels (every other row and
+    # column) and skip the full test when no unexplained region of min_fraction could be there: a
+    # static scene then pays for two quarter-size reprojections (the check has half the area as
+    # margin; it also ends the history of regions once none is left).
     coarse_check: bool = True
     # A region must persist this many consecutive frames before it is masked (1 = at once).
     confirm_frames: int = 2
@@ -208,24 +208,37 @@ class MotionMasker:
             front |= seen & (z_old - z_in_o > tol_front)
         return front, moving, known
 
-    def _may_hold_a_region(self, depth: np.ndarray, model, old, exclude: np.ndarray | None, min_px: int) -> bool:
+    def _may_hold_a_region(self, depth: np.ndarray, model, old, exclude: np.ndarray | None, min_px: int,
+                           need_motion: bool) -> bool:
         """Whether the unexplained pixels of every other pixel in both directions could hold a
-        region of ``min_px`` pixels at full size: the test of the full path (close, open, count)
-        on a quarter of the pixels, with half the area as margin for the sampling."""
+        region of ``min_px`` pixels at full size (``need_motion``: one that also moved now, the
+        only kind that can become a candidate when no pixel carries a history): the test of the
+        full path (close, open, count) on a quarter of the pixels, with half the area and half
+        the moving fraction as margin for the sampling."""
         s = 2
-        front, _, _ = self._evidence(np.ascontiguousarray(depth[::s, ::s]), self._ray_x[:, ::s], self._ray_y[::s],
-                                     model, old, moving_too=False)
+        front, moving, _ = self._evidence(np.ascontiguousarray(depth[::s, ::s]), self._ray_x[:, ::s], self._ray_y[::s],
+                                          model, old, moving_too=need_motion)
         if exclude is not None:
             front &= ~exclude[::s, ::s]
-        if np.count_nonzero(front) < min_px / (2 * s * s):
+        least = min_px / (2 * s * s)
+        if np.count_nonzero(front) < least:
             return False
         k3 = np.ones((3, 3), np.uint8)
         blob = cv2.morphologyEx(front.view(np.uint8), cv2.MORPH_CLOSE, k3)
         r = max(0, self.config.open_px // s)
         if r:
             blob = cv2.morphologyEx(blob, cv2.MORPH_OPEN, np.ones((2 * r + 1,) * 2, np.uint8))
-        n, _, st, _ = cv2.connectedComponentsWithStats(blob, connectivity=8, ltype=cv2.CV_32S)
-        return n > 1 and int(st[1:, cv2.CC_STAT_AREA].max()) >= min_px / (2 * s * s)
+        n, labels, st, _ = cv2.connectedComponentsWithStats(blob, connectivity=8, ltype=cv2.CV_32S)
+        big = st[:, cv2.CC_STAT_AREA] >= least
+        big[0] = False
+        if not big.any():
+            return False
+        if not need_motion:
+            return True
+        if exclude is not None:
+            moving &= ~exclude[::s, ::s]
+        n_moving = np.bincount(labels.ravel(), weights=moving.ravel(), minlength=n)
+        return bool((big & (n_moving >= np.maximum(0.5 * self.config.moving_fraction * st[:, cv2.CC_STAT_AREA], 1.0))).any())
 
     # ---------------------------------------------------------------------------------- update
 
@@ -255,12 +268,19 @@ class MotionMasker:
             old_depth, old_pose = self._history[0]
             old = (old_depth, np.linalg.inv(old_pose) @ T_wc, self.intrinsics)
         min_px = max(1, int(cfg.min_fraction * h * w))
-        if self._idle and cfg.coarse_check and not self._may_hold_a_region(depth, model, old, exclude, min_px):
-            # Nothing was dynamic and no region of the size that could become a candidate is
-            # unexplained: the mask is empty and the carried state stays empty.
+        if not self.mask.any() and cfg.coarse_check and not self._may_hold_a_region(depth, model, old, exclude, min_px,
+                                                                                   need_motion=self._idle):
+            # Nothing was masked last frame and no region of the size that could become a
+            # candidate is unexplained now: the mask is empty, and so is the carried history (a
+            # region that comes back must show motion again; only regions too small to be
+            # candidates lose their history here).
             self._history.append((depth, np.asarray(T_wc, dtype=np.float64).copy()))
             self.mask = np.zeros((h, w), bool)
             self.last = None
+            if not self._idle:
+                self._since_motion.fill(_NEVER)
+                self._streak.fill(0.0)
+                self._idle = True
             self.skipped += 1
             return self.mask
 
