@@ -138,8 +138,8 @@ class MotionMasker:
         self._streak = np.zeros((h, w), np.float32)
         self.mask = np.zeros((h, w), bool)
         self.last: MotionEvidence | None = None
-        # No pixel carries a history (never moved, no streak) and the mask is empty: the next
-        # frame may take the coarse early-out.
+        # The mask is empty and no region can become a candidate without moving again: the next
+        # frame needs the full test only for an unexplained region that moves (coarse check).
         self._idle = True
         self.skipped = 0  # frames that took the early-out (for benchmarks)
 
@@ -212,7 +212,7 @@ class MotionMasker:
                            need_motion: bool) -> bool:
         """Whether the unexplained pixels of every other pixel in both directions could hold a
         region of ``min_px`` pixels at full size (``need_motion``: one that also moved now, the
-        only kind that can become a candidate when no pixel carries a history): the test of the
+        only kind that can become a candidate when no region's motion is recent): the test of the
         full path (close, open, count) on a quarter of the pixels, with half the area and half
         the moving fraction as margin for the sampling."""
         s = 2
@@ -340,7 +340,9 @@ class MotionMasker:
         b_since[0], b_streak[0] = _NEVER, 0.0
         self._since_motion = b_since.astype(np.float32)[blobs]
         self._streak = b_streak.astype(np.float32)[blobs]
-        self._idle = not mask.any() and bool((b_since >= _NEVER).all()) and not b_streak.any()
+        # idle: no region can be a candidate without moving again (its motion is older than
+        # release_frames), so the next frame needs the full test only for a region that moved
+        self._idle = not mask.any() and bool((b_since > cfg.release_frames).all()) and not b_streak.any()
         self._history.append((depth, np.asarray(T_wc, dtype=np.float64).copy()))
         self.mask = mask
         self.last = MotionEvidence(front=front, moving=moving, segments=labels, mask=mask)
