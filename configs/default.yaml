@@ -263,10 +263,10 @@ slam:
     moving_fraction: 0.02
     # A region that showed no motion for this many frames is released (it stopped moving).
     release_frames: 15
-    # First test a quarter of the pixels (every other row and column) when nothing is dynamic and
-    # skip the full test when no unexplained region of min_fraction could be there: a static scene
-    # then pays for two quarter-size reprojections (the full test is exact, the check has half the
-    # area as margin).
+    # When last frame's mask was empty, first test a quarter of the pixels (every other row and
+    # column) and skip the full test when no unexplained region of min_fraction could be there: a
+    # static scene then pays for two quarter-size reprojections (the check has half the area as
+    # margin; it also ends the history of regions once none is left).
     coarse_check: true
     # A region must persist this many consecutive frames before it is masked (1 = at once).
     confirm_frames: 2
@@ -821,6 +821,13 @@ dynamic:
   # ... as long as that path was seen within this many seconds (a longer gap starts a new path:
   # the gate would then span the room).
   track_gap_s: 3.0
+  # Two dynamic boxes of one class in one frame are one object when this much of the smaller lies
+  # inside the other (NanoDet on the TUM sample boxes the seated person and, inside, their head):
+  # the lower-scored one is dropped. 0 = keep both.
+  duplicate_overlap: 0.6
+  # objects.json lists paths of at least this many detections (a single box is more often a false
+  # detection than a visit; detections.jsonl keeps every box).
+  min_path_detections: 2
 
 # OpenCV GrabCut inside each box (GC_INIT_WITH_RECT), one box at a time on a crop.
 grabcut:

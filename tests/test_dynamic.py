@@ -154,7 +154,7 @@ def test_dynamic_tracks_give_a_world_path_and_only_dynamic_classes():
         class_id: int = 0
         in_view: bool = True
 
-    tracks = DynamicTracks(ClassPriorConfig())
+    tracks = DynamicTracks(ClassPriorConfig(min_path_detections=1))
     recs = tracks.update([_Fused(50, 20, 40, 90, "person"), _Fused(0, 0, 20, 20, "chair", target_id=3, class_id=56)],
                          depth, T, K, frame=4, timestamp=0.2)
     assert [r["target_id"] for r in recs] == [7]
@@ -202,7 +202,13 @@ def test_one_person_split_into_targets_keeps_one_path_and_two_people_keep_two():
     # a person seen again after a gap longer than track_gap_s is a new path
     late = 2.0 + ClassPriorConfig().track_gap_s + 1.0
     recs = tracks.update([_Fused(12, 20, 40, 90, "person", target_id=11)], scene(22), T, K, frame=200, timestamp=late)
-    assert recs[0]["path_id"] == 11 and len(tracks.records()) == 3
+    assert recs[0]["path_id"] == 11
+    assert len(tracks.records()) == 2  # a path of one detection is not listed (min_path_detections)
+    # a second box of the same person inside the first (their head), lower-scored: one detection
+    recs = tracks.update([_Fused(12, 20, 40, 90, "person", target_id=11),
+                          _Fused(20, 25, 20, 25, "person", score=0.6, target_id=12)], scene(22), T, K, frame=208,
+                         timestamp=late + 0.3)
+    assert [r["path_id"] for r in recs] == [11] and len(tracks.records()) == 3
     # checkpoints keep the target-to-path map
     again = DynamicTracks(ClassPriorConfig())
     again.load_state_dict(tracks.state_dict())

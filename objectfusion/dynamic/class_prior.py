@@ -54,6 +54,13 @@ class ClassPriorConfig:
     # ... as long as that path was seen within this many seconds (a longer gap starts a new path:
     # the gate would then span the room).
     track_gap_s: float = 3.0
+    # Two dynamic boxes of one class in one frame are one object when this much of the smaller
+    # lies inside the other (NanoDet on the TUM sample boxes the seated person and, inside, their
+    # head): the lower-scored one is dropped. 0 = keep both.
+    duplicate_overlap: float = 0.6
+    # objects.json lists paths of at least this many detections (a single box is more often a
+    # false detection than a visit; detections.jsonl keeps every box).
+    min_path_detections: int = 2
 
 
 def class_prior_mask(boxes, depth: np.ndarray, config: ClassPriorConfig, grow: float = 0.0) -> np.ndarray:

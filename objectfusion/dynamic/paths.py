@@ -33,6 +33,32 @@ def box_position(box, depth: np.ndarray, T_wc: np.ndarray, intrinsics: Intrinsic
     return np.asarray(T_wc[:3, :3] @ c + T_wc[:3, 3])
 
 
+def _drop_nested_duplicates(found: list, overlap: float) -> list:
+    """(box, position) pairs without the boxes that lie mostly inside a higher-scored box of the
+    same class in the same frame (a detector's second box on one person's head or torso): at
+    least ``overlap`` of the smaller box's area inside the other. 0 keeps every box."""
+    if overlap <= 0 or len(found) < 2:
+        return found
+    order = sorted(range(len(found)), key=lambda k: -float(found[k][0].score))
+    kept: list[int] = []
+    for k in order:
+        b = found[k][0]
+        dup = False
+        for j in kept:
+            a = found[j][0]
+            if a.label != b.label:
+                continue
+            iw = min(a.x_left + a.width, b.x_left + b.width) - max(a.x_left, b.x_left)
+            ih = min(a.y_top + a.height, b.y_top + b.height) - max(a.y_top, b.y_top)
+            small = min(a.width * a.height, b.width * b.height)
+            if iw > 0 and ih > 0 and small > 0 and iw * ih >= overlap * small:
+                dup = True
+                break
+        if not dup:
+            kept.append(k)
+    return [found[k] for k in sorted(kept)]
+
+
 class DynamicTracks:
     """The dynamic-class objects seen so far and their paths (see the module docstring).
 
@@ -84,6 +110,7 @@ class DynamicTracks:
                 continue
             p = box_position(b, depth, T_wc, intrinsics, self.config)
             found.append((b, p))
+        found = _drop_nested_duplicates(found, self.config.duplicate_overlap)
         # Detections whose target already has a path first, then the others nearest-first to the
         # paths (a greedy one-to-one association).
         found.sort(key=lambda bp: (int(bp[0].target_id) not in self._alias, -float(bp[0].score)))
@@ -118,9 +145,12 @@ class DynamicTracks:
     def records(self) -> list[dict]:
         """objects.json entries of the dynamic objects: ``dynamic: true``, their ``path``
         ([timestamp, frame, x, y, z] per detection, world metres), ``target_ids`` (the targets that
-        joined it); ``center`` is the last position."""
+        joined it); ``center`` is the last position. Paths of fewer than ``min_path_detections``
+        detections are left out (a single box is more often a false detection than a visit)."""
         out = []
         for pid, path in sorted(self._paths.items()):
+            if len(path) < self.config.min_path_detections:
+                continue
             name, cid, score = self._class[pid]
             tids = sorted(t for t, p in self._alias.items() if p == pid)
             out.append({"id": pid, "class_name": name, "class_id": cid, "score": score, "n_surfels": 0, "dynamic": True,
