@@ -32,6 +32,7 @@ from surfels.slam import FrameResult, SurfelSLAM
 from objectfusion.config import RunConfig, slam_config
 from objectfusion.dynamic.class_prior import ClassPriorMasker
 from objectfusion.dynamic.paths import DynamicTracks
+from objectfusion.dynamic.labelling_view import hide_dynamic_pixels, over_moving_pixels, paint_dynamic_objects
 from objectfusion.image_scale import scale_boxes, upsample_nearest
 from objectfusion.labelling.labeller import SemanticLabeller, map_target_geometries
 from objectfusion.labelling.map_channels import ensure_label_channels, label_state, surfel_positions
@@ -154,7 +155,8 @@ class ObjectFusionPipeline:
                                          self.surfel_ids)
             job = SemanticJob(frame.index, float(frame.timestamp), int(frame.extras.get("source_index", frame.index)),
                               frame.color, frame.depth, result.pose.copy(), self._visible_fractions(index_rows),
-                              view=view)
+                              view=view,
+                              dynamic_mask=None if self.slam.dynamic_mask is None else self.slam.dynamic_mask.copy())
             if self.worker.submit(job):
                 self.selector.accept(frame.index, result.pose)
             self.timings["detect_submit_ms"].append((time.perf_counter() - t1) * 1e3)
@@ -185,11 +187,16 @@ class ObjectFusionPipeline:
         targets are not labelled into the static map (their pixels are not in it: a box of
         theirs would label the static surfels behind them)."""
         dynamic = self.dynamic_tracks.update(fused, job.depth, job.pose, self.intrinsics, job.index, job.timestamp)
-        static_boxes = [b for b in fused if not self.dynamic_tracks.is_dynamic(b)]
         # Boxes to the map's own resolution (the fusion resolution: one surfel per pixel there, so
         # the render has no holes and costs 4x less than at 640x480 when fusion halves the frames).
         scale = self.slam.fuse_intrinsics.width / self.intrinsics.width
-        obs = self.labeller.observe(job.view.index, job.view.vertex, scale_boxes(static_boxes, scale))
+        # Boxes lying over moving pixels label nothing: behind the masked object the map shows
+        # the static surfaces it hides, which the box does not describe.
+        share = self.config.dynamic.moving_box_share if self.config.dynamic.enabled else 0.0
+        static_boxes = [b for b in fused if not self.dynamic_tracks.is_dynamic(b) and not over_moving_pixels(
+            b, job.dynamic_mask, scale, self.config.dynamic.core_fraction, share)]
+        obs = self.labeller.observe(hide_dynamic_pixels(job.view.index, job.dynamic_mask), job.view.vertex,
+                                    scale_boxes(static_boxes, scale))
         return LabelFollowUp(dynamic, obs)
 
     def _fuse(self, res: SemanticResult) -> ProcessedFrame:
@@ -233,10 +240,17 @@ class ObjectFusionPipeline:
         out = ProcessedFrame(pending.index, pending.timestamp, pending.source_index, list(res.raw), fused,
                              dynamic=follow.dynamic, color=pending.color)
         size = (self.intrinsics.height, self.intrinsics.width)
+        # the frame's moving objects are drawn over the static map's reprojection
+        moving = [b for b in fused if self.dynamic_tracks.is_dynamic(b) and b.in_view and b.score >= self.config.dynamic.min_score]
+        by_target = {r["target_id"]: r["path_id"] for r in follow.dynamic if r["path_id"] is not None}
+        moving_ids = [by_target.get(int(b.target_id), int(b.target_id)) for b in moving]
         for strategy in self.strategies:
             index = view.rows(view.index if strategy == "global" else view.active, surfel_map)
             cls, inst = segment_render(index, state, self.config.segmentation)
             out.class_masks[strategy], out.instance_masks[strategy] = upsample_nearest(cls, size), upsample_nearest(inst, size)
+            if moving:
+                paint_dynamic_objects(out.class_masks[strategy], out.instance_masks[strategy], moving, pending.depth,
+                                      self.config.dynamic, moving_ids)
         self.timings["segmentation_ms"].append((time.perf_counter() - t2) * 1e3)
         return out
 

@@ -53,6 +53,9 @@ class SemanticJob:
     rendered_fraction: Optional[dict] = None
     # What ``follow_up`` needs of the map at ``pose`` (the pipeline's render snapshot), or None.
     view: Any = None
+    # HxW bool at the map's (fusion) resolution: the frame's pixels showing moving objects (the
+    # engine's dynamic mask), which must not label the static surfels rendered behind them.
+    dynamic_mask: Optional[np.ndarray] = None
 
 
 @dataclass

@@ -14,15 +14,15 @@ from surfels.config import FusionConfig, MapConfig
 from surfels.free_space import stable_free_space_mask
 from surfels.map import SurfelMap
 from surfels.preprocess import MeasurementBuilder
-from surfels.render import render_index
 from objectfusion.dynamic import ClassPriorConfig, ClassPriorMasker, DynamicTracks, class_prior_mask
 from tests.dynamic_scene import INTR, room_frames
 
 
-def _run(frames, masked: bool) -> tuple[SurfelSLAM, list[float]]:
+def _run(frames, masked: bool, coarse_check: bool = True) -> tuple[SurfelSLAM, list[float]]:
     cfg = SLAMConfig()
     cfg.initial_pose = "ground_truth"
     cfg.motion_mask.enabled = masked
+    cfg.motion_mask.coarse_check = coarse_check
     slam = SurfelSLAM(cfg, INTR)
     share = []
     for f in frames:
@@ -53,12 +53,17 @@ def test_a_moving_box_is_masked_and_leaves_no_surfels():
     # the box covers ~10 % of the view: once confirmed it is masked in every frame
     assert min(share[5:]) > 0.05
     assert _max_error(slam, frames) < 0.003
+    # the quarter-size early-out never changes the mask: the full test on every frame gives the same
+    _, share_full = _run(frames, masked=True, coarse_check=False)
+    assert share_full == share
 
 
 def test_a_static_sequence_keeps_the_motion_mask_empty():
     frames, _, static, _ = room_frames(40, box_speed=None, camera_moves=True)
     slam, share = _run(frames, masked=True)
     assert max(share) < 0.002
+    # nothing moves: after the first frames the full test is skipped
+    assert slam._masker.skipped >= 30
     assert _ghosts(slam, static) == 0
     assert _max_error(slam, frames) < 0.003
 
@@ -101,9 +106,11 @@ def test_free_space_removal_deletes_the_stable_surfels_of_a_moved_object():
     K = INTR
     builder = MeasurementBuilder(K, fusion)
     m = SurfelMap(1024)
-    # a stable 0.4 m square at 1.5 m (an object) and a stable wall at 3 m, all seen by the camera
+    # a stable 0.4 m box at 1.5 m (an object: its near face and, 10 cm behind, its far face, seen
+    # earlier from behind and never the nearest surfel of its pixels) and a stable wall at 3 m
     ys, xs = np.meshgrid(np.linspace(-0.2, 0.2, 20), np.linspace(-0.2, 0.2, 20), indexing="ij")
-    obj = np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, 1.5)], 1)
+    near = np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, 1.5)], 1)
+    obj = np.concatenate([near, near + [0.0, 0.0, 0.1]])
     ys, xs = np.meshgrid(np.linspace(-1.5, 1.5, 40), np.linspace(-1.5, 1.5, 40), indexing="ij")
     wall = np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, 3.0)], 1)
     pts = torch.tensor(np.concatenate([obj, wall]), dtype=torch.float32)
@@ -116,22 +123,20 @@ def test_free_space_removal_deletes_the_stable_surfels_of_a_moved_object():
     gone = np.full((K.height, K.width), 3.0, np.float32)
     color = np.full((K.height, K.width, 3), 128, np.uint8)
     meas = builder.build(gone, color)
-    index = render_index(m, T, K)
     for frame in range(1, 5):
-        drop = stable_free_space_mask(m, index, meas, T, frame, fusion, map_cfg, frames=5)
+        drop = stable_free_space_mask(m, K, meas, T, frame, fusion, map_cfg, frames=5)
         assert not drop.any()  # not before 5 frames have seen through it
-    drop = stable_free_space_mask(m, index, meas, T, 5, fusion, map_cfg, frames=5)
-    hit_obj = drop[is_obj].float().mean()
-    assert hit_obj > 0.9 and not drop[~is_obj].any()
+    drop = stable_free_space_mask(m, K, meas, T, 5, fusion, map_cfg, frames=5)
+    assert drop[is_obj].all() and not drop[~is_obj].any()  # both faces go, the wall stays
     # an object that is still there is kept: the live depth shows it
     still = np.full((K.height, K.width), 3.0, np.float32)
     u = K.fx * obj[:, 0] / 1.5 + K.cx
     v = K.fy * obj[:, 1] / 1.5 + K.cy
-    still[int(v.min()) - 1: int(v.max()) + 2, int(u.min()) - 1: int(u.max()) + 2] = 1.5
+    still[int(v.min()) - 1: int(v.max()) + 2, int(u.min()) - 1: int(u.max()) + 2] = 1.5  # its far face is behind
     meas2 = builder.build(still, color)
     m.field("free_space_violations").zero_()
     for frame in range(6, 14):
-        assert not stable_free_space_mask(m, index, meas2, T, frame, fusion, map_cfg, frames=5).any()
+        assert not stable_free_space_mask(m, K, meas2, T, frame, fusion, map_cfg, frames=5).any()
 
 
 def test_dynamic_tracks_give_a_world_path_and_only_dynamic_classes():
@@ -149,7 +154,7 @@ def test_dynamic_tracks_give_a_world_path_and_only_dynamic_classes():
         class_id: int = 0
         in_view: bool = True
 
-    tracks = DynamicTracks(ClassPriorConfig())
+    tracks = DynamicTracks(ClassPriorConfig(min_path_detections=1))
     recs = tracks.update([_Fused(50, 20, 40, 90, "person"), _Fused(0, 0, 20, 20, "chair", target_id=3, class_id=56)],
                          depth, T, K, frame=4, timestamp=0.2)
     assert [r["target_id"] for r in recs] == [7]
@@ -159,3 +164,113 @@ def test_dynamic_tracks_give_a_world_path_and_only_dynamic_classes():
     assert np.allclose(recs[0]["position_w"], [1.0 + x, 2.0 + y, 2.0], atol=0.02)
     obj = tracks.records()
     assert len(obj) == 1 and obj[0]["dynamic"] and obj[0]["path"][0][:2] == [0.2, 4]
+
+
+def test_one_person_split_into_targets_keeps_one_path_and_two_people_keep_two():
+    from surfels.camera import Intrinsics
+
+    K = Intrinsics(160, 120, 100.0, 100.0, 79.5, 59.5)
+    T = np.eye(4)
+
+    @dataclass
+    class _Fused(_Box):
+        target_id: int = 7
+        class_id: int = 0
+        in_view: bool = True
+
+    def scene(*columns):
+        """Depth with a person 1.5 m away at each column range (a wall at 3 m behind)."""
+        d = np.full((120, 160), 3.0, np.float32)
+        for c0 in columns:
+            d[30:100, c0: c0 + 20] = 1.5
+        return d
+
+    tracks = DynamicTracks(ClassPriorConfig())
+    # a person sits still (columns 20..39, x = -0.69 m); another stands 1.8 m to the right
+    tracks.update([_Fused(10, 20, 40, 90, "person", target_id=7), _Fused(130, 20, 30, 90, "person", target_id=8)],
+                  scene(20, 140), T, K, frame=0, timestamp=0.0)
+    # the target map loses the sitting person and starts target 9 on it; the other is missed
+    recs = tracks.update([_Fused(12, 20, 40, 90, "person", target_id=9)], scene(22), T, K, frame=8, timestamp=1.0)
+    assert recs[0]["path_id"] == 7
+    # both again, the standing one as a new target 10 near where 8 was: joins 8's path
+    tracks.update([_Fused(12, 20, 40, 90, "person", target_id=9), _Fused(128, 20, 30, 90, "person", target_id=10)],
+                  scene(22, 138), T, K, frame=16, timestamp=2.0)
+    paths = {r["id"]: r for r in tracks.records()}
+    assert sorted(paths) == [7, 8]
+    assert paths[7]["target_ids"] == [7, 9] and len(paths[7]["path"]) == 3
+    assert paths[8]["target_ids"] == [8, 10] and len(paths[8]["path"]) == 2
+    # a person seen again after a gap longer than track_gap_s is a new path
+    late = 2.0 + ClassPriorConfig().track_gap_s + 1.0
+    recs = tracks.update([_Fused(12, 20, 40, 90, "person", target_id=11)], scene(22), T, K, frame=200, timestamp=late)
+    assert recs[0]["path_id"] == 11
+    assert len(tracks.records()) == 2  # a path of one detection is not listed (min_path_detections)
+    # a second box of the same person inside the first (their head), lower-scored: one detection
+    recs = tracks.update([_Fused(12, 20, 40, 90, "person", target_id=11),
+                          _Fused(20, 25, 20, 25, "person", score=0.6, target_id=12)], scene(22), T, K, frame=208,
+                         timestamp=late + 0.3)
+    assert [r["path_id"] for r in recs] == [11] and len(tracks.records()) == 3
+    # checkpoints keep the target-to-path map
+    again = DynamicTracks(ClassPriorConfig())
+    again.load_state_dict(tracks.state_dict())
+    assert again.records() == tracks.records()
+
+
+def test_pixels_of_a_moving_object_label_nothing_and_its_pixels_are_painted_into_the_segmentation():
+    from objectfusion.dynamic.labelling_view import hide_dynamic_pixels, paint_dynamic_objects
+    from objectfusion.labelling.analytic_scene import AnalyticBox, look_at, raycast_view
+    from objectfusion.labelling.config import LabellingConfig, SegmentationConfig
+    from objectfusion.labelling.label_fusion import LabelState
+    from objectfusion.labelling.labeller import LabelBox, SemanticLabeller
+    from objectfusion.labelling.segmentation import segment_render
+    from surfels.camera import Intrinsics
+
+    K = Intrinsics(320, 240, 262.5, 262.5, 159.5, 119.5)
+    objects = [AnalyticBox((-0.35, -0.1, 0.0), (-0.15, 0.1, 0.30), 41, 1),  # cup
+               AnalyticBox((0.25, -0.15, 0.0), (0.40, 0.0, 0.22), 39, 3)]  # bottle
+    view = raycast_view(K, look_at((0.0, -1.0, 0.9), (0.0, 0.05, 0.1)), objects, wall_y=0.8)
+    boxes = [LabelBox(x0, y0, x1, y1, c, 0.9, t) for (x0, y0, x1, y1, c, t) in view.boxes]
+    # a person (not in the map) stood in front of the cup when the frame was taken
+    person = view.instance_mask == 1
+    for hidden in (False, True):
+        state = LabelState.empty(len(view.points))
+        index = torch.from_numpy(view.index)
+        if hidden:
+            index = hide_dynamic_pixels(index, person)
+        SemanticLabeller(LabellingConfig()).update(state, None, index, view.vertex, boxes)
+        cls, _ = segment_render(view.index, state, SegmentationConfig())
+        cup_labelled = float((cls[person] == 42).mean())
+        assert (cup_labelled < 0.01) if hidden else (cup_labelled > 0.9)
+        assert ((cls == 40) & (view.instance_mask == 3)).sum() > 0.9 * (view.instance_mask == 3).sum()  # bottle either way
+    assert hide_dynamic_pixels(index, None) is index
+    with pytest.raises(ValueError, match="labelling render"):
+        hide_dynamic_pixels(index, np.ones((10, 10), bool))
+
+    # the frame's segmentation shows the person's depth-refined pixels, not the wall behind them
+    depth = np.full((120, 160), 3.0, np.float32)
+    depth[30:100, 40:70] = 1.5
+    cls = np.full((120, 160), 61, np.uint8)
+    inst = np.full((120, 160), 5, np.int32)
+
+    @dataclass
+    class _Fused(_Box):
+        class_id: int = 0
+
+    paint_dynamic_objects(cls, inst, [_Fused(30, 20, 50, 90, "person")], depth, ClassPriorConfig(), [12])
+    person_px = np.zeros((120, 160), bool)
+    person_px[30:100, 40:70] = True
+    assert np.array_equal(cls == 1, person_px) and np.array_equal(inst == 12, person_px)
+    assert (cls[~person_px] == 61).all() and (inst[~person_px] == 5).all()
+
+
+def test_a_box_over_the_dynamic_mask_is_a_moving_object():
+    from objectfusion.dynamic.labelling_view import over_moving_pixels
+
+    dyn = np.zeros((60, 80), bool)  # the fusion resolution: half the frame's 160x120
+    dyn[10:40, 10:30] = True  # a chair being pushed, frame pixels x 20..59, y 20..79
+    chair = _Box(16, 16, 48, 68, "chair")  # around it, with a margin of background
+    assert over_moving_pixels(chair, dyn, 0.5, 0.5, 0.5)
+    assert not over_moving_pixels(_Box(100, 20, 40, 60, "chair"), dyn, 0.5, 0.5, 0.5)  # a static chair beside it
+    # half of the core covered: counts at min_share 0.5, not at 0.6; 0 switches the rule off
+    half = _Box(40, 20, 40, 60, "chair")  # core x 50..70 -> fusion 25..35, 5 of 10 columns moving
+    assert over_moving_pixels(half, dyn, 0.5, 0.5, 0.5) and not over_moving_pixels(half, dyn, 0.5, 0.5, 0.6)
+    assert not over_moving_pixels(chair, dyn, 0.5, 0.5, 0.0) and not over_moving_pixels(chair, None, 0.5, 0.5, 0.5)

@@ -40,6 +40,27 @@ class ClassPriorConfig:
     # A kept box grows by this many pixels per frame on every side (at the frame's resolution; a
     # person crossing 1 m from the camera moves ~20 pixels per frame at 640x480).
     grow_px: float = 12.0
+    # A box of any class whose central part (core_fraction of it) lies at least this much on the
+    # frame's dynamic mask shows a moving object (a chair being pushed): it labels nothing, since
+    # the map behind it holds the wall or floor, not the object. 0 = only dynamic classes skip.
+    moving_box_share: float = 0.5
+    # Paths of dynamic targets (objectfusion.dynamic.paths): the target map may split one person
+    # into several targets (missed detections, a box that jumps when they turn), so a detection
+    # joins the path of the same class whose last position lies within track_gate_m +
+    # track_speed_mps * dt (dt: seconds since that position) ...
+    track_gate_m: float = 0.5
+    # ... the fastest a dynamic object is expected to move (walking: ~1.4 m/s) ...
+    track_speed_mps: float = 1.5
+    # ... as long as that path was seen within this many seconds (a longer gap starts a new path:
+    # the gate would then span the room).
+    track_gap_s: float = 3.0
+    # Two dynamic boxes of one class in one frame are one object when this much of the smaller
+    # lies inside the other (NanoDet on the TUM sample boxes the seated person and, inside, their
+    # head): the lower-scored one is dropped. 0 = keep both.
+    duplicate_overlap: float = 0.6
+    # objects.json lists paths of at least this many detections (a single box is more often a
+    # false detection than a visit; detections.jsonl keeps every box).
+    min_path_detections: int = 2
 
 
 def class_prior_mask(boxes, depth: np.ndarray, config: ClassPriorConfig, grow: float = 0.0) -> np.ndarray:
