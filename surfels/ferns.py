@@ -119,3 +119,17 @@ class FernDatabase:
         d = self.dissimilarity(code)
         order = np.argsort(d, kind="stable")[:k]
         return [(self.ids[i], float(d[i])) for i in order]
+
+    def state_dict(self) -> dict:
+        """The stored codes ((K, num_ferns) uint8) and their keys ((K,) int64)."""
+        return {"codes": self._codes.copy(), "ids": np.asarray(self.ids, dtype=np.int64)}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict`; raises ValueError when the shapes do not fit this database."""
+        codes = np.asarray(state["codes"])
+        ids = np.asarray(state["ids"]).reshape(-1)
+        if codes.ndim != 2 or codes.shape[1] != self._codes.shape[1] or len(codes) != len(ids):
+            raise ValueError(f"fern database state: codes {codes.shape} and ids {ids.shape} do not fit "
+                             f"{self._codes.shape[1]} ferns")
+        self._codes = codes.astype(np.uint8)
+        self.ids = [int(i) for i in ids]

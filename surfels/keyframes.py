@@ -143,3 +143,43 @@ class KeyframeDatabase:
     def nearest(self, code: np.ndarray, k: int) -> list[tuple[Keyframe, float]]:
         """Up to ``k`` (keyframe, fern dissimilarity), most similar first."""
         return [(self.keyframes[i], d) for i, d in self.ferns.nearest(code, k)]
+
+    # ------------------------------------------------------------------------------ checkpoints
+
+    def state_dict(self) -> dict:
+        """The keyframes as flat arrays (their keypoints concatenated, ``offsets`` (K+1,) marking
+        each keyframe's rows) and the fern database. The encoder and extractor are rebuilt from
+        the config (the ferns' random layout comes from its seed)."""
+        kfs = self.keyframes
+        counts = [len(k.uv) for k in kfs]
+        desc_width = kfs[0].descriptors.shape[1] if kfs else 32
+        return {
+            "frames": np.asarray([k.frame for k in kfs], dtype=np.int64),
+            "poses": np.stack([k.T_wc for k in kfs]).astype(np.float64) if kfs else np.zeros((0, 4, 4)),
+            "codes": np.stack([k.code for k in kfs]).astype(np.uint8) if kfs else np.zeros((0, self.config.ferns.num_ferns), np.uint8),
+            "offsets": np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+            "uv": np.concatenate([k.uv for k in kfs]).astype(np.float32) if kfs else np.zeros((0, 2), np.float32),
+            "points_c": np.concatenate([k.points_c for k in kfs]).astype(np.float64) if kfs else np.zeros((0, 3)),
+            "descriptors": np.concatenate([k.descriptors for k in kfs]).astype(np.uint8) if kfs else np.zeros((0, desc_width), np.uint8),
+            "ferns": self.ferns.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict`; raises ValueError naming the field that does not fit."""
+        frames = np.asarray(state["frames"], dtype=np.int64).reshape(-1)
+        poses = np.asarray(state["poses"], dtype=np.float64)
+        codes = np.asarray(state["codes"])
+        off = np.asarray(state["offsets"], dtype=np.int64).reshape(-1)
+        uv, pts, desc = (np.asarray(state[k]) for k in ("uv", "points_c", "descriptors"))
+        k = len(frames)
+        if poses.shape != (k, 4, 4) or codes.shape != (k, self.config.ferns.num_ferns) or off.shape != (k + 1,):
+            raise ValueError(f"keyframe state: poses {poses.shape}, codes {codes.shape}, offsets {off.shape} "
+                             f"do not fit {k} keyframes of {self.config.ferns.num_ferns} ferns")
+        if off[0] != 0 or np.any(np.diff(off) < 0) or not (len(uv) == len(pts) == len(desc) == off[-1]):
+            raise ValueError(f"keyframe state: offsets do not match {len(uv)} keypoints")
+        self.ferns.load_state_dict(state["ferns"])
+        self.keyframes = [
+            Keyframe(int(frames[i]), poses[i].copy(), codes[i].astype(np.uint8), uv[off[i]:off[i + 1]].astype(np.float32),
+                     pts[off[i]:off[i + 1]].astype(np.float64), desc[off[i]:off[i + 1]].astype(np.uint8))
+            for i in range(k)
+        ]

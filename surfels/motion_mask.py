@@ -273,3 +273,37 @@ class MotionMasker:
         self.mask = mask
         self.last = MotionEvidence(front=front, moving=moving, segments=labels, mask=mask)
         return mask
+
+    # ---------------------------------------------------------------------------------- checkpoints
+
+    def state_dict(self) -> dict:
+        """The masker's history between frames: the ring buffer of depth maps ((n, H, W) float32)
+        and poses ((n, 4, 4) T_wc), the per-pixel frames since motion and candidate streaks, and
+        the last mask (HxW arrays at this masker's intrinsics)."""
+        h, w = self.mask.shape
+        return {
+            "history_depth": np.stack([d for d, _ in self._history]).astype(np.float32) if self._history else np.zeros((0, h, w), np.float32),
+            "history_pose": np.stack([p for _, p in self._history]).astype(np.float64) if self._history else np.zeros((0, 4, 4)),
+            "since_motion": self._since_motion.copy(),
+            "streak": self._streak.copy(),
+            "mask": self.mask.copy(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict`; raises ValueError when a shape does not fit this masker."""
+        h, w = self.mask.shape
+        depth = np.asarray(state["history_depth"], dtype=np.float32)
+        pose = np.asarray(state["history_pose"], dtype=np.float64)
+        if depth.ndim != 3 or depth.shape[1:] != (h, w) or pose.shape != (len(depth), 4, 4):
+            raise ValueError(f"motion mask state: history {depth.shape} / poses {pose.shape} do not fit {w}x{h}")
+        maps = {k: np.asarray(state[k]) for k in ("since_motion", "streak", "mask")}
+        for k, v in maps.items():
+            if v.shape != (h, w):
+                raise ValueError(f"motion mask state: {k} is {v.shape}, expected {(h, w)}")
+        self._history.clear()
+        for d, p in zip(depth, pose):
+            self._history.append((np.ascontiguousarray(d), p.copy()))
+        self._since_motion = maps["since_motion"].astype(np.float32)
+        self._streak = maps["streak"].astype(np.float32)
+        self.mask = maps["mask"].astype(bool)
+        self.last = None

@@ -410,12 +410,15 @@ class SurfelSLAM:
 
     def state_dict(self) -> dict:
         """The SLAM loop's state besides the map (which is saved with ``surfels.map_io``): the
-        trajectory so far, the fused poses the motion model reads, and the frame counter.
+        trajectory so far, the fused poses the motion model reads, the frame counter, the tracking
+        monitor (trust history, lost state, events), the keyframe database and the motion mask's
+        history.
 
         Values are numpy arrays and plain JSON types, so a checkpoint can store them without
         pickling. ``load_state_dict`` of a fresh SurfelSLAM with the same config and intrinsics,
         plus the saved map, continues exactly where this one stopped (the tracker and fusion hold
-        no state between frames beyond caches built from the config)."""
+        no state between frames beyond caches built from the config). A component added later
+        with state of its own adds its ``state_dict`` here."""
         n = len(self._poses)
         return {
             "timestamps": np.asarray(self._timestamps, dtype=np.float64),
@@ -425,6 +428,11 @@ class SurfelSLAM:
             "frame": int(self._frame),
             "initialised": bool(self._initialised),
             "map_generation": int(self.map.generation),
+            "last_good_step": int(self._last_good_step),
+            # tracking trust (history, lost state, events), keyframes + ferns, motion-mask history
+            "monitor": self._monitor.state_dict(),
+            "keyframes": None if self.keyframes is None else self.keyframes.state_dict(),
+            "motion_mask": None if self._masker is None else self._masker.state_dict(),
         }
 
     def load_state_dict(self, state: dict, surfel_map: SurfelMap) -> None:
@@ -449,6 +457,14 @@ class SurfelSLAM:
         self._good_poses = [p.copy() for p in good]
         self._frame = int(state["frame"])
         self._initialised = bool(state["initialised"])
+        self._last_good_step = int(state["last_good_step"])
+        self._monitor.load_state_dict(state["monitor"])
+        for name, part in (("keyframes", self.keyframes), ("motion_mask", self._masker)):
+            if (state[name] is None) != (part is None):
+                raise ValueError(f"SLAM state: {name} saved {'without' if state[name] is None else 'with'} it, "
+                                 f"this configuration {'has' if part is not None else 'has not'} it")
+            if part is not None:
+                part.load_state_dict(state[name])
         surfel_map.growth_factor = self.config.map.growth_factor
         if surfel_map.device != self.device:
             surfel_map = surfel_map.to(self.device)

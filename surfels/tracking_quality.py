@@ -248,3 +248,43 @@ class TrackingMonitor:
         """Frame ``frame`` was relocalised: recovering until a frame is tracked again."""
         self.events.relocalisations.append({"frame": int(frame), **record})
         self.recovering = True
+
+    # ------------------------------------------------------------------------------ checkpoints
+
+    def state_dict(self) -> dict:
+        """Everything the monitor carries between frames (plain values and one array): the events
+        so far, the failure streak, the lost / recovering flags and the reference history."""
+        e = self.events
+        return {
+            "failures": [[int(f), str(r)] for f, r in e.failures],
+            "lost_intervals": [[int(a), None if b is None else int(b)] for a, b in e.lost_intervals],
+            "relocalisations": [dict(r) for r in e.relocalisations],
+            "rejected_candidates": int(e.rejected_candidates),
+            "consecutive_failures": int(self.consecutive_failures),
+            "lost": bool(self.lost),
+            "recovering": bool(self.recovering),
+            "first_failure": int(self._first_failure),
+            "last_failure": int(self._last_failure),
+            "history": np.array([[h[k] for k in REFERENCE_KEYS] for h in self._history], dtype=np.float64).reshape(-1, len(REFERENCE_KEYS)),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict`; raises ValueError naming the field that does not fit."""
+        hist = np.asarray(state["history"], dtype=np.float64)
+        if hist.ndim != 2 or hist.shape[1] != len(REFERENCE_KEYS):
+            raise ValueError(f"tracking monitor state: history is {hist.shape}, expected (n, {len(REFERENCE_KEYS)})")
+        intervals = [[int(a), None if b is None else int(b)] for a, b in state["lost_intervals"]]
+        if bool(state["lost"]) != bool(intervals and intervals[-1][1] is None):
+            raise ValueError("tracking monitor state: the lost flag does not match the open lost interval")
+        self.events = TrackingEvents(
+            failures=[(int(f), str(r)) for f, r in state["failures"]],
+            lost_intervals=intervals,
+            relocalisations=[dict(r) for r in state["relocalisations"]],
+            rejected_candidates=int(state["rejected_candidates"]),
+        )
+        self.consecutive_failures = int(state["consecutive_failures"])
+        self.lost = bool(state["lost"])
+        self.recovering = bool(state["recovering"])
+        self._first_failure = int(state["first_failure"])
+        self._last_failure = int(state["last_failure"])
+        self._history = [dict(zip(REFERENCE_KEYS, (float(x) for x in row))) for row in hist[-self.config.reference_window:]]
