@@ -32,6 +32,12 @@ class MapConfig:
     # An unstable surfel (confidence below the threshold) older than this many frames is removed
     # (EF removes them after its time window). Frames.
     unstable_window: int = 50
+    # With known poses (slam.pose_source = ground_truth) fusion associates measurements with the
+    # whole map, not only the active area: the split exists to keep drifted old surface apart
+    # until a loop closure aligns it, and known poses do not drift. Without this every revisit
+    # after active_window frames lays a second copy of the surface (soak benchmark: +25k surfels
+    # per 1000 frames at 160x120 on a looped path, never saturating).
+    known_poses_fuse_whole_map: bool = True
 
 
 @dataclass

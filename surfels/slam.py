@@ -296,6 +296,8 @@ class SurfelSLAM:
         if ok:
             t = time.perf_counter()
             active = self.active_mask()
+            if cfg.pose_source == "ground_truth" and cfg.map.known_poses_fuse_whole_map:
+                active = None  # known poses do not drift: revisited surface is fused, not duplicated
             if dyn is not None and dyn.any():
                 keep = ~torch.from_numpy(dyn).to(meas.valid.device)
                 meas = replace(meas, valid=meas.valid & keep, has_depth=meas.has_depth & keep)

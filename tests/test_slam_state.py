@@ -100,3 +100,31 @@ def test_state_of_another_configuration_is_refused(frames):
     other = SurfelSLAM(cfg, K)
     with pytest.raises(ValueError, match="keyframes saved with it"):
         other.load_state_dict(state, slam.map)
+
+
+@pytest.mark.parametrize("whole_map", [True, False])
+def test_known_poses_fuse_a_revisit_into_the_old_surface(whole_map):
+    """Ground-truth poses: the camera looks at one view, turns away for longer than the active
+    window, and comes back. Fusing into the whole map (known poses do not drift) adds nothing on
+    the return; the active area alone lays a second copy of the view's surface."""
+    from test_slam import INTR, look_at, room_frame
+
+    cfg = SLAMConfig(pose_source="ground_truth")
+    cfg.map.active_window = 5
+    cfg.map.known_poses_fuse_whole_map = whole_map
+    slam = SurfelSLAM(cfg, INTR)
+    a = look_at([0.0, 0.0, -1.0], [0.0, 0.3, 2.5])
+    b = look_at([0.0, 0.0, -1.0], [0.0, 0.3, -2.5])  # the opposite wall
+    for i in range(8):
+        slam.step(room_frame(a, i))
+    before = len(slam.map)
+    for i in range(8, 16):
+        slam.step(room_frame(b, i))
+    away = len(slam.map)
+    for i in range(16, 24):
+        slam.step(room_frame(a, i))
+    added = len(slam.map) - away
+    if whole_map:
+        assert added < 0.02 * before, (before, away, added)
+    else:
+        assert added > 0.5 * before, (before, away, added)
