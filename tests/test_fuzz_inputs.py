@@ -1,25 +1,44 @@
-"""Bad input everywhere (#14): a fast subset of the seeded mutation fuzzing of every reader
-(tests/fuzz_inputs.py; the full run is bench/bench_fuzz.py). Every damaged file ends in the
+"""Bad input everywhere (#14): a fast subset of the fuzzing of every reader, cases drawn by
+hypothesis (tests/fuzz_strategies.py over tests/fuzz_inputs.py's readers; the full run is
+bench/bench_fuzz.py). Every damaged file ends in the
 project's own error naming it, never a traceback."""
 
 from __future__ import annotations
 
 import logging
+import tempfile
+from pathlib import Path
 
+import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
 
-from fuzz_inputs import TARGETS, cases, run_case
+from fuzz_inputs import TARGETS, run_case
+from fuzz_strategies import fuzz_cases
 from objectfusion.run_folder.read import RunFolder, RunFolderError
 
 
-def test_fuzz_subset_gives_named_errors_never_tracebacks(tmp_path):
+def test_fuzz_subset_gives_named_errors_never_tracebacks():
+    """160 hypothesis-drawn cases (derandomised, no example database: the same cases on every
+    run and in CI); a failing case is shrunk to a small damage before it is reported."""
+    results = []
+
+    @settings(max_examples=160, derandomize=True, database=None, deadline=None, print_blob=False,
+              suppress_health_check=list(HealthCheck))
+    @given(case=fuzz_cases())
+    def one(case):
+        target, rel, damage = case
+        with tempfile.TemporaryDirectory() as tmp:
+            r = run_case(target, Path(tmp) / "c", rel, damage, np.random.default_rng(0))
+        results.append(r)
+        assert r.outcome not in ("traceback", "unnamed_error"), f"{r.target} {r.file} {r.mutation}: {r.detail}"
+
     logging.disable(logging.WARNING)
     try:
-        results = [run_case(t, tmp_path / f"c{k}", f, m, rng) for t, f, m, rng, k in cases(160, seed=1)]
+        one()
     finally:
         logging.disable(logging.NOTSET)
-    bad = [r for r in results if r.outcome in ("traceback", "unnamed_error")]
-    assert not bad, "\n\n".join(f"{r.target} {r.file} {r.mutation}: {r.detail}" for r in bad[:3])
+    assert len(results) >= 160
     assert {r.target for r in results} == {t.name for t in TARGETS}
     assert sum(r.outcome == "own_error" for r in results) > len(results) // 2
 
