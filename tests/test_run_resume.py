@@ -193,3 +193,47 @@ def test_damaged_run_folder_names_the_file(scene, reference, tmp_path, damage, c
                 "detections.jsonl": ["eval", "run", str(folder), "--gt", str(scene), "--no-grabcut"]}
     assert main(commands[damage]) == 2
     assert damage in capsys.readouterr().err
+
+
+# The default semantic stage: asynchronous (a worker thread), keyframe selection (EnvSLAM). Poses
+# from the ground truth: keyframes are chosen by how far the camera moved, and the tracker's
+# estimate of the 14-frame single scene moves too little (9 mm in 9 frames) to select any.
+DEFAULT_SEMANTIC = ["detection.detector=simulated", "output.progress=false", "checkpoint.every_frames=4",
+                    "slam.pose_source=ground_truth"]
+
+
+def _detection_frames(folder):
+    return [json.loads(line)["frame"] for line in (folder / "detections.jsonl").read_text().splitlines()]
+
+
+def test_resume_under_the_default_asynchronous_keyframe_semantic_stage(scene, tmp_path):
+    """Checkpoints wait for the job in flight and carry the keyframe selector's last processed
+    frame, so a resumed run of the default configuration ends with the uninterrupted run's poses
+    and objects, and its detection log continues the checkpointed one without repeating or losing
+    a frame. (Which frames the worker takes may depend on timing, so the logs are compared as
+    consistent, not byte for byte.)"""
+    config = load_run_config(overrides=DEFAULT_SEMANTIC)
+    assert config.detection.asynchronous and config.detection.selection == "keyframe"
+    ref = tmp_path / "ref"
+    assert run(str(scene), ref, config).summary["status"] == "complete"
+    out = tmp_path / "run"
+    part = run(str(scene), out, config, on_frame=_stop_at(9))
+    assert part.summary["status"] == "interrupted"
+    ckpt = read_checkpoint(list_checkpoints(out)[0])
+    assert ckpt.frames_done == 10
+    selector = ckpt.state["pipeline"]["semantic"]["selector_last"]
+    before = _detection_frames(out)
+    assert before and selector["index"] == before[-1]  # the selector's reference is the last frame logged
+    done = run(str(scene), out, config, resume=True)
+    assert done.summary["status"] == "complete" and done.summary["resumed_from"] == 10
+    after = _detection_frames(out)
+    assert after[: len(before)] == before and after == sorted(set(after))
+    gaps = np.diff(after)
+    assert len(after) >= 3 and (gaps >= config.detection.every_n).all()
+    ta, pa = read_tum_trajectory(ref / "trajectory.txt")
+    tb, pb = read_tum_trajectory(out / "trajectory.txt")
+    assert len(pa) == len(pb) == FRAMES
+    np.testing.assert_array_equal(ta, tb)
+    assert np.abs(pa[:, :3, 3] - pb[:, :3, 3]).max() < 5e-4
+    objects = lambda d: {(o["id"], o["class_name"]) for o in json.loads((d / "objects.json").read_text())["objects"]}  # noqa: E731
+    assert objects(ref) == objects(out) and objects(ref)
