@@ -3,6 +3,7 @@ kill -9, then resumed with ``--resume``, must end complete with the uninterrupte
 (same number of poses, ATE between the two trajectories within 0.5 mm, same set of objects).
 
     python bench/bench_resume.py --trials 10 --frames 24
+    python bench/bench_resume.py --trials 10 --frames 24 --semantic default --poses ground_truth
 
 Each trial starts ``objectfusion run`` as a subprocess on a synthetic scene (simulated detector),
 waits a random time within the reference run's duration, sends the signal, then resumes until the
@@ -31,17 +32,19 @@ from surfels.evaluation import evaluate_poses  # noqa: E402
 from surfels.trajectory import read_tum_trajectory  # noqa: E402
 
 
+SETTINGS: list[str] = []  # --set options of the chosen --semantic / --poses (set in main)
+
+
 def cli(scene: Path, out: Path, frames: int, every: int, *extra: str) -> list[str]:
     return [sys.executable, "-m", "objectfusion", "run", str(scene), "--out", str(out), "--detector", "simulated",
-            "--frames", str(frames), "-q", "--set", f"checkpoint.every_frames={every}",
-            # reproducible: the semantic stage inline on every n-th frame
-            "--set", "detection.asynchronous=false", "--set", "detection.selection=every_n", *extra]
+            "--frames", str(frames), "-q", "--set", f"checkpoint.every_frames={every}", *SETTINGS, *extra]
 
 
 def outputs(folder: Path) -> dict:
     t, poses = read_tum_trajectory(folder / "trajectory.txt")
     objects = json.loads((folder / "objects.json").read_text())["objects"]
-    return {"t": t, "poses": poses, "objects": sorted((o["id"], o["class_name"]) for o in objects),
+    det = [json.loads(ln)["frame"] for ln in (folder / "detections.jsonl").read_text().splitlines()]
+    return {"t": t, "poses": poses, "objects": sorted((o["id"], o["class_name"]) for o in objects), "det_frames": det,
             "summary": json.loads((folder / "summary.json").read_text())}
 
 
@@ -50,8 +53,13 @@ def compare(ref: dict, got: dict) -> dict:
     ate = float("inf")
     if same_n:
         ate = float(evaluate_poses(got["t"], got["poses"], ref["t"], ref["poses"])["ate_rmse_m"])
+    det = got["det_frames"]
+    # the detection log continues the checkpointed one: no frame twice, none out of order
+    det_ok = det == sorted(set(det))
     return {"poses": len(got["poses"]), "ate_mm": ate * 1e3, "objects_match": ref["objects"] == got["objects"],
-            "ok": same_n and ate < 5e-4 and ref["objects"] == got["objects"] and got["summary"]["status"] == "complete"}
+            "detection_frames": len(det), "detection_log_ok": det_ok,
+            "ok": same_n and ate < 5e-4 and ref["objects"] == got["objects"] and det_ok
+            and got["summary"]["status"] == "complete"}
 
 
 def main() -> int:
@@ -61,7 +69,15 @@ def main() -> int:
     ap.add_argument("--every", type=int, default=4, help="checkpoint.every_frames")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--work", default=None, help="work folder (default: a temporary one)")
+    ap.add_argument("--semantic", choices=("inline", "default"), default="inline",
+                    help="inline: the semantic stage inline on every n-th frame (reproducible); default: the "
+                         "default configuration's (asynchronous worker, keyframe selection)")
+    ap.add_argument("--poses", choices=("tracking", "ground_truth"), default="tracking",
+                    help="slam.pose_source (ground_truth: keyframes follow the true motion)")
     args = ap.parse_args()
+    if args.semantic == "inline":
+        SETTINGS.extend(["--set", "detection.asynchronous=false", "--set", "detection.selection=every_n"])
+    SETTINGS.extend(["--set", f"slam.pose_source={args.poses}"])
     rnd = random.Random(args.seed)
     work = Path(args.work or tempfile.mkdtemp(prefix="bench_resume_"))
     scene = work / "scene"
@@ -74,6 +90,7 @@ def main() -> int:
     subprocess.run(cli(scene, ref_dir, args.frames, args.every, "--overwrite"), cwd=ROOT, env=env, check=True)
     duration = time.perf_counter() - t0
     ref = outputs(ref_dir)
+    ref_det = (ref_dir / "detections.jsonl").read_text().splitlines()
     frames_s = ref["summary"]["seconds"]  # the frame loop alone (start-up excluded)
     print(f"reference: {len(ref['poses'])} poses, objects {ref['objects']}, {duration:.1f} s "
           f"({frames_s:.1f} s in the frame loop)", flush=True)
@@ -115,7 +132,8 @@ def main() -> int:
     stopped_early = sum(r["stopped_status"] != "complete" for r in results)
     ates = [r["ate_mm"] for r in results if "ate_mm" in r]
     print(json.dumps({"trials": len(results), "complete_and_matching": ok, "stopped_before_the_end": stopped_early, "max_ate_mm": max(ates) if ates else None,
-                      "frames": args.frames, "every_frames": args.every,
+                      "frames": args.frames, "every_frames": args.every, "semantic": args.semantic, "poses": args.poses,
+                      "reference_objects": ref["objects"], "reference_detection_frames": len(ref_det),
                       "machine": "2-core shared CPU, loaded"}, indent=1))
     return 0 if ok == len(results) else 1
 
