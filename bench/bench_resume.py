@@ -99,15 +99,21 @@ def main() -> int:
         for trial in range(args.trials):
             out = work / f"{sig.name}_{trial}"
             delay = rnd.uniform(0.02, 0.95) * frames_s
-            proc = subprocess.Popen(cli(scene, out, args.frames, args.every, "--overwrite"), cwd=ROOT, env=env,
-                                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-            # the frame loop starts once summary.json says "running" (the folder was emptied by --overwrite)
-            while proc.poll() is None and not (out / "summary.json").is_file():
-                time.sleep(0.02)
-            time.sleep(delay)
-            proc.send_signal(sig)
-            _, err = proc.communicate()
-            stopped = json.loads((out / "summary.json").read_text()) if (out / "summary.json").is_file() else {}
+            for attempt in range(4):
+                proc = subprocess.Popen(cli(scene, out, args.frames, args.every, "--overwrite"), cwd=ROOT, env=env,
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                # the frame loop starts once summary.json exists (the folder was emptied by --overwrite)
+                while proc.poll() is None and not (out / "summary.json").is_file():
+                    time.sleep(0.02)
+                time.sleep(delay)
+                proc.send_signal(sig)
+                _, err = proc.communicate()
+                stopped = json.loads((out / "summary.json").read_text()) if (out / "summary.json").is_file() else {}
+                if stopped.get("status") != "complete":
+                    break
+                # the run was faster than the reference (less load): the signal came too late to
+                # interrupt anything, so the trial is run again with half the delay
+                delay /= 2
             resumes = 0
             while True:
                 r = subprocess.run(cli(scene, out, args.frames, args.every, "--resume"), cwd=ROOT, env=env,
