@@ -65,6 +65,7 @@ def _assert_same_outputs(a, b):
     assert (a / "detections.jsonl").read_text() == (b / "detections.jsonl").read_text()
     sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
     assert sa["surfels"] == sb["surfels"] and sa["frames"] == sb["frames"] == FRAMES
+    assert sa["tracking_events"] == sb["tracking_events"]
 
 
 def test_interrupt_and_resume_match_the_uninterrupted_run(scene, config, reference, tmp_path):
