@@ -72,8 +72,9 @@ slam:
     # With known poses (slam.pose_source = ground_truth) fusion associates measurements with the
     # whole map, not only the active area: the split exists to keep drifted old surface apart
     # until a loop closure aligns it, and known poses do not drift. Without this every revisit
-    # after active_window frames lays a second copy of the surface (soak benchmark: +25k surfels
-    # per 1000 frames at 160x120 on a looped path, never saturating).
+    # after active_window frames lays another copy of the surface (bench_soak, a 600-frame lap
+    # played again and again at 160x120: 30.9k / 43.9k / 53.4k surfels after 500 / 1000 / 1500
+    # frames with the active area alone, 30.5k / 36.3k / 38.8k with the whole map).
     known_poses_fuse_whole_map: true
 
   # Measurement preprocessing and ElasticFusion's surfel fusion.
