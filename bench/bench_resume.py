@@ -16,6 +16,7 @@ import argparse
 import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -100,9 +101,10 @@ def main() -> int:
             out = work / f"{sig.name}_{trial}"
             delay = rnd.uniform(0.02, 0.95) * frames_s
             for attempt in range(4):
+                shutil.rmtree(out, ignore_errors=True)  # no summary.json of an earlier attempt
                 proc = subprocess.Popen(cli(scene, out, args.frames, args.every, "--overwrite"), cwd=ROOT, env=env,
                                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-                # the frame loop starts once summary.json exists (the folder was emptied by --overwrite)
+                # the frame loop starts once summary.json exists
                 while proc.poll() is None and not (out / "summary.json").is_file():
                     time.sleep(0.02)
                 time.sleep(delay)
@@ -123,7 +125,7 @@ def main() -> int:
                     break
                 if json.loads((out / "summary.json").read_text()).get("status") == "complete":
                     break
-            row = {"signal": sig.name, "trial": trial, "delay_s": round(delay, 2), "exit": proc.returncode,
+            row = {"signal": sig.name, "trial": trial, "attempts": attempt + 1, "delay_s": round(delay, 2), "exit": proc.returncode,
                    "stopped_status": stopped.get("status"), "stopped_last_frame": stopped.get("last_frame"),
                    "resume_exit": r.returncode, "resumed_from": None}
             if r.returncode == 0:
