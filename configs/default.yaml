@@ -69,6 +69,13 @@ slam:
     # An unstable surfel (confidence below the threshold) older than this many frames is removed
     # (EF removes them after its time window). Frames.
     unstable_window: 50
+    # With known poses (slam.pose_source = ground_truth) fusion associates measurements with the
+    # whole map, not only the active area: the split exists to keep drifted old surface apart
+    # until a loop closure aligns it, and known poses do not drift. Without this every revisit
+    # after active_window frames lays another copy of the surface (bench_soak, a 600-frame lap
+    # played again and again at 160x120: 30.9k / 43.9k / 53.4k surfels after 500 / 1000 / 1500
+    # frames with the active area alone, 30.5k / 36.3k / 38.8k with the whole map).
+    known_poses_fuse_whole_map: true
 
   # Measurement preprocessing and ElasticFusion's surfel fusion.
   fusion:
