@@ -396,6 +396,95 @@ slam:
     # tracking_quality). Stricter than tracking's 0.5: a wrong relocalisation re-anchors every
     # later frame, so only a clear agreement is accepted.
     min_relative_explained: 0.8
+
+  # When closures are tried and what a registration must show to be accepted.
+  loop_closure:
+    # Try local and global loop closures at all.
+    enabled: true
+    # Local closure: register the live frame against the inactive model every this many frames (1
+    # = every tracked frame, as ElasticFusion). Each try renders the inactive model (about a
+    # tracking render) and, when it covers enough of the view, runs one tracking solve.
+    local_every: 2
+    # Global closure: query the keyframe database every this many tracked frames (a fern code,
+    # plus ORB + PnP when an old keyframe is similar enough). 0 = no global closure.
+    global_every: 5
+    # A closure is tried only when the inactive model rendered at the pose (splatted, hole-free)
+    # covers at least this fraction of the render's pixels: a sliver of old surface constrains the
+    # registration badly and would bend the map to it.
+    min_inactive_coverage: 0.25
+    # The inactive model needs at least this many stable surfels before any try (nothing to close
+    # on).
+    min_inactive_surfels: 2000
+    # Registration acceptance, relative to the trusted tracked frames' medians (the reference of
+    # surfels.tracking_quality). Inliers among the pairs that associated, as a multiple of the
+    # reference: lower than tracking's, because the inactive model is only part of the view and
+    # live points of the active surfaces in front of it associate with it without agreeing.
+    min_relative_inlier_fraction: 0.5
+    # Fraction of the inactive render's pixels that must be ICP inliers (the live frame explains
+    # most of the old surface it looks at).
+    min_covered_inliers: 0.5
+    # Point-to-plane and photometric RMSE at most this multiple of the reference (never failing
+    # below the floors of surfels.tracking_quality).
+    max_relative_icp_rmse: 1.5
+    # Point-to-plane and photometric RMSE at most this multiple of the reference (never failing
+    # below the floors of surfels.tracking_quality).
+    max_relative_rgb_rmse: 1.5
+    # Smallest eigenvalue of the Jacobi-scaled 6x6 system (unit-free, eigenvalues sum to 6):
+    # stricter than tracking's 1e-3, since a closure moves the whole map; correct TUM and
+    # synthetic frames show >= 0.03.
+    min_eigenvalue: 0.01
+    # A correction below both of these (metres, degrees) is no drift worth a deformation: the
+    # inactive surfels in view are made active again (fusion merges into them) and the map stays.
+    min_correction_m: 0.002
+    # A correction below both of these (metres, degrees) is no drift worth a deformation: the
+    # inactive surfels in view are made active again (fusion merges into them) and the map stays.
+    min_correction_deg: 0.2
+    # A correction larger than either of these is not a local closure (the tracker's basin is ~the
+    # 10 cm association gate); global closures may be larger.
+    max_local_correction_m: 0.1
+    # A correction larger than either of these is not a local closure (the tracker's basin is ~the
+    # 10 cm association gate); global closures may be larger.
+    max_local_correction_deg: 10.0
+    # Constraints: every this-many-th pixel of the renders (in each direction) gives one.
+    constraint_stride: 6
+    # Reject the closure when the fitted graph misses its constraints by more than this RMS
+    # distance (metres): a consistent loop is met to a few millimetres.
+    max_constraint_error_m: 0.01
+    # Global closure: keyframes at least this many frames older than the frame are candidates (0 =
+    # the map's active window: a younger keyframe's surfels are still active, which local closure
+    # and tracking handle).
+    global_min_age: 0
+    # Global closure: retrieved keyframes whose fern dissimilarity exceeds this are not tried
+    # (views 2 cm / 1.5 degrees apart differ in 5-10 % of the ferns, unrelated views in 25-40 %).
+    global_max_dissimilarity: 0.3
+    # Keyframes retrieved per global check.
+    global_top_k: 2
+
+    # Sampling, connectivity and optimisation of the deformation graph.
+    deformation:
+      # Nodes sampled from the map per closure (evenly over the surfels ordered by creation time).
+      # ElasticFusion samples its graph from the map each time in the same way; a few hundred
+      # nodes cover a room at ~10-20 cm spacing, which bends with the drift of a hand-held loop
+      # (drift varies over metres, not centimetres) and keeps the solve to a few milliseconds.
+      num_nodes: 300
+      # Nodes that influence each surfel (Sumner et al. and ElasticFusion: 4).
+      k: 4
+      # A surfel picks its k nodes among this many nodes nearest to it in creation time
+      # (ElasticFusion's temporal window); must exceed k.
+      time_window: 16
+      # Graph edges: each node is connected to this many neighbours on each side in time order.
+      graph_neighbours: 2
+      # Energy weights (ElasticFusion: rotation 1, regularisation 10, constraints 100).
+      weight_rot: 1.0
+      # Energy weights (ElasticFusion: rotation 1, regularisation 10, constraints 100).
+      weight_reg: 10.0
+      # Energy weights (ElasticFusion: rotation 1, regularisation 10, constraints 100).
+      weight_con: 100.0
+      # Gauss-Newton iterations (the energy is quadratic but for E_rot; 3-5 converge).
+      iterations: 5
+      # Levenberg damping added to the normal equations' diagonal (keeps nodes that no constraint
+      # reaches, through their graph neighbours only, well defined).
+      damping: 1.0e-06
   # Where poses come from: "tracking" (frame-to-model ICP + RGB) or "ground_truth" (fuse with
   # frame.gt_pose, e.g. mapping with motion-capture poses; frames without gt_pose fail).
   pose_source: tracking

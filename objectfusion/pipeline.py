@@ -40,6 +40,7 @@ from objectfusion.labelling.segmentation import segment_render
 from objectfusion.keyframe_selection import FrameSelector
 from objectfusion.semantic_worker import SemanticJob, SemanticResult, SemanticWorker
 from objectfusion.targets.boxes import Box
+from objectfusion.targets.map_deformation import apply_map_deformation
 from objectfusion.targets.target_map import (GlobalTargetMap, box_from_state, box_state, load_target_map_state,
                                              target_map_state)
 
@@ -124,6 +125,10 @@ class ObjectFusionPipeline:
         prior_ms = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         result = self.slam.step(frame, dynamic_mask=prior)
+        # A loop closure deformed the map: targets' 3D anchors move with their surfels.
+        for deformation in self.slam.pop_deformations():
+            labelled = self.slam.map.has_channel("label_instance")
+            apply_map_deformation(self.targets, deformation, label_state(self.slam.map).instance if labelled else None)
         self.timings["slam_ms"].append((time.perf_counter() - t0) * 1e3)
         for key, value in result.stats.items():
             if key.startswith("ms_"):

@@ -12,6 +12,7 @@ from typing import Literal
 
 from surfels.motion_mask import MotionMaskConfig
 from surfels.keyframes import KeyframeConfig
+from surfels.loop_closure import LoopClosureConfig
 from surfels.relocalisation import RelocalisationConfig
 from surfels.tracking import TrackingConfig
 from surfels.tracking_quality import TrackingQualityConfig
@@ -134,6 +135,9 @@ class SLAMConfig:
     keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
     # Relocalisation while lost: candidates from the keyframe database, verified against the map.
     relocalisation: RelocalisationConfig = field(default_factory=RelocalisationConfig)
+    # Local and global loop closure (surfels.loop_closure): the live frame registered against the
+    # inactive model; an accepted closure deforms the map, the pose history and the keyframes.
+    loop_closure: LoopClosureConfig = field(default_factory=LoopClosureConfig)
     # Where poses come from: "tracking" (frame-to-model ICP + RGB) or "ground_truth" (fuse with
     # frame.gt_pose, e.g. mapping with motion-capture poses; frames without gt_pose fail).
     pose_source: Literal["tracking", "ground_truth"] = "tracking"

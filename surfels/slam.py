@@ -89,6 +89,12 @@ class SurfelSLAM:
             from surfels.tracking import FrameToModelTracker
 
             self._tracker = FrameToModelTracker(intrinsics, config.tracking)
+        # Local and global loop closure (surfels.loop_closure), tried after each tracked frame.
+        self._closer = None
+        if config.pose_source == "tracking" and config.loop_closure.enabled:
+            from surfels.loop_closure import LoopCloser
+
+            self._closer = LoopCloser(config.loop_closure)
         # The tracker takes the frame fusion already downsampled when it tracks no finer than that
         # (saves its own 640x480 -> 320x240 step); otherwise it gets the full-resolution frame.
         self._track_level = 0
@@ -289,6 +295,8 @@ class SurfelSLAM:
                 if r_ok:
                     pose, ok, reason, render = r_pose, True, "", r_render
 
+        if ok and self._closer is not None and render is not None and "ms_relocalise" not in stats:
+            pose = self._closer.after_tracking(self, frame, depth_f, color_f, pose, now, dyn, stats)
         stats["fused"] = stats["new"] = stats["removed"] = 0
         self.dynamic_mask = dyn
         if self._initialised and not ok:
@@ -379,6 +387,27 @@ class SurfelSLAM:
             return pose, True, "", render
         return last.copy(), False, "lost", None
 
+    def _deform_history(self, graph) -> None:
+        """Move the pose history (each pose at its step's time), the motion model's poses and the
+        keyframes' poses with a loop closure's deformation graph (surfels.deformation_graph)."""
+        if not self._poses:
+            return
+        old = np.stack(self._poses)
+        new = graph.deform_poses(old, np.arange(len(old)))
+        moved = {o.tobytes(): n for o, n in zip(old, new)}
+        self._poses = [n.copy() for n in new]
+        # _good_poses and the keyframes hold copies of history poses: they move as those do.
+        self._good_poses = [moved.get(p.tobytes(), p).copy() for p in self._good_poses]
+        if self.keyframes is not None:
+            for kf in self.keyframes.keyframes:
+                kf.T_wc = moved.get(np.asarray(kf.T_wc, np.float64).tobytes(), kf.T_wc).copy()
+
+    def pop_deformations(self) -> list:
+        """The map deformations (:class:`surfels.loop_closure.MapDeformation`) applied by loop
+        closures since the last call, oldest first: holders of world-frame data attached to the
+        map (object anchors) apply them. Empty without loop closure."""
+        return [] if self._closer is None else self._closer.pop_deformations()
+
     # ------------------------------------------------------------------------------------------
 
     @property
@@ -425,6 +454,7 @@ class SurfelSLAM:
             "frame": int(self._frame),
             "initialised": bool(self._initialised),
             "map_generation": int(self.map.generation),
+            "loop_closure": self._closer.state_dict() if self._closer is not None else {},
         }
 
     def load_state_dict(self, state: dict, surfel_map: SurfelMap) -> None:
@@ -453,4 +483,6 @@ class SurfelSLAM:
         if surfel_map.device != self.device:
             surfel_map = surfel_map.to(self.device)
         surfel_map.generation = int(state.get("map_generation", 0))
+        if self._closer is not None:
+            self._closer.load_state_dict(state.get("loop_closure", {}))
         self.map = surfel_map

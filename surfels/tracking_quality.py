@@ -172,12 +172,23 @@ class TrackingEvents:
         "pnp" / "last pose"), keyframe (its frame number, -1 for the last pose), the verification
         statistics.
     rejected_candidates: how many relocalisation candidates failed verification.
+    loop_closures: one dict per accepted loop closure (:mod:`surfels.loop_closure`): frame, kind
+        ("local" / "global"), keyframe (-1 for local), correction_m / correction_deg (the pose
+        correction), constraints, constraint_error_m, the registration's inliers and icp_rmse_m,
+        ms, pose_before / pose_after (the frame's T_wc before and after the closure).
+    rejected_closures: reason -> count of closure registrations that failed acceptance
+        ("global: ..." for keyframe candidates).
+    closure_reactivations: registrations that found the inactive model already aligned (its
+        surfels in view were made active again, nothing deformed).
     """
 
     failures: list[tuple[int, str]] = field(default_factory=list)
     lost_intervals: list[list] = field(default_factory=list)
     relocalisations: list[dict] = field(default_factory=list)
     rejected_candidates: int = 0
+    loop_closures: list[dict] = field(default_factory=list)
+    rejected_closures: dict = field(default_factory=dict)
+    closure_reactivations: int = 0
 
     def to_dict(self) -> dict:
         """JSON-ready: the record as a summary.json would hold it."""

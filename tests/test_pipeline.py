@@ -43,7 +43,8 @@ def test_run_folder_has_every_output(run_dir):
         assert (run_dir / name).is_file(), name
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["frames"] == FRAMES and summary["tracking_failures"] == 0
-    assert summary["tracking_events"] == {"failures": [], "lost_intervals": [], "relocalisations": [], "rejected_candidates": 0}
+    assert summary["tracking_events"] == {"failures": [], "lost_intervals": [], "relocalisations": [], "rejected_candidates": 0,
+                                          "loop_closures": [], "rejected_closures": {}, "closure_reactivations": 0}
     assert summary["processed_frames"] == FRAMES // 4
     assert {"slam_ms", "targets_ms", "labelling_ms", "segmentation_ms"} <= set(summary["timings_ms"])
     stamps, poses = read_tum_trajectory(run_dir / "trajectory.txt")

@@ -1,0 +1,203 @@
+"""Loop closure benchmark (issue 11, section 2-3 targets).
+
+Synthetic loop (``--scene synthetic``): a closed camera loop of the synthetic generator
+(objectfusion.synthetic, Kinect-like noise), with drift injected into odometry: every tracked pose
+is multiplied by a constant small motion (``--drift-deg`` yaw, ``--drift-mm`` sideways per frame),
+as a biased tracker would report it. Run with and without loop closure; reports ATE, the accepted
+closures and their cost, and the "double surface" measure: the surfels within 5 cm of the scene's
+back wall and how many of those lie more than 1 cm off the wall plane (a second, drifted copy of
+the wall lies off it).
+
+TUM sample (``--scene tum``): the real sequence without injected drift, with and without loop
+closure; ATE, accepted closures, and false closures (a closure that moved the frame's pose away
+from the ground truth by more than 1 cm, measured after the ATE alignment of the final
+trajectory).
+
+    PYTHONPATH=$PWD .venv/bin/python bench/bench_loop_closure.py --scene synthetic [--frames 200]
+        [--active-window 40] [--drift-deg 0.15] [--drift-mm 1.0] [--threads 2]
+    PYTHONPATH=$PWD .venv/bin/python bench/bench_loop_closure.py --scene tum [--data ../shared/data/tum_fr1_xyz_250]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+
+import numpy as np
+
+
+def drift_motion(deg: float, mm: float) -> np.ndarray:
+    """A per-frame camera-frame motion: ``deg`` about the camera's y axis, ``mm`` along its x axis."""
+    a = np.radians(deg)
+    D = np.eye(4)
+    D[:3, :3] = [[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]
+    D[0, 3] = mm * 1e-3
+    return D
+
+
+def apply_drift(slam, D: np.ndarray) -> None:
+    """One frame of odometry drift: the last pose, the motion model's poses and the *active*
+    surfels move together by ``D`` about the current camera (world motion ``T D T^-1``), as the
+    map of a drifting tracker moves with its poses; the inactive map stays where it was mapped.
+    Tracking stays self-consistent (the active model drifted with the camera), so the error
+    grows exactly as injected until a closure finds the old surfaces."""
+    import torch
+
+    T = slam._poses[-1]
+    W = T @ D @ np.linalg.inv(T)
+    act = slam.active_mask()
+    R = torch.as_tensor(W[:3, :3], dtype=torch.float32)
+    t = torch.as_tensor(W[:3, 3], dtype=torch.float32)
+    pos, nrm = slam.map.position, slam.map.normal
+    pos[act] = pos[act] @ R.T + t
+    nrm[act] = nrm[act] @ R.T
+    slam._poses[-1] = W @ slam._poses[-1]
+    # the motion model's last two poses: both move, so its velocity is unchanged
+    slam._good_poses[-2:] = [W @ p for p in slam._good_poses[-2:]]
+
+
+def run(frames, K, config, drift: np.ndarray | None, drift_frames: tuple[int, int], gt_t, gt_T):
+    from surfels.evaluation import ate_rmse
+    from surfels.slam import SurfelSLAM
+
+    slam = SurfelSLAM(config, K)
+    cost: dict[str, list[float]] = {}
+    t0 = time.perf_counter()
+    for i, f in enumerate(frames):
+        r = slam.step(f)
+        if drift is not None and drift_frames[0] <= i < drift_frames[1] and r.tracking_ok:
+            apply_drift(slam, drift)
+        for k in ("ms_local_closure", "ms_global_check", "ms_total"):
+            if k in r.stats:
+                cost.setdefault(k, []).append(r.stats[k])
+    elapsed = time.perf_counter() - t0
+    ts, poses = slam.trajectory()
+    ok = slam.tracking_ok
+    ate = ate_rmse(ts[ok], poses[ok], gt_t, gt_T)
+    return slam, ate, cost, elapsed
+
+
+def wall_slab(slam, seq) -> dict:
+    """Surfels within 5 cm of the room's back wall plane (the wall the loop faces), and those
+    more than 1 cm off it: a double surface shows as many surfels off the plane. World frame of
+    the first camera (the SLAM's), mapped through the first ground-truth pose."""
+    T0 = seq.poses[0]
+    p = slam.map.position.double().numpy() @ T0[:3, :3].T + T0[:3, 3]  # SLAM world -> scene world
+    room = seq.config.room
+    # The loop starts at azimuth ~-90 deg around the cluster: the camera looks along +y, at the
+    # wall y = +depth/2.
+    y_wall = room.depth / 2.0
+    d = np.abs(p[:, 1] - y_wall)
+    slab = d < 0.05
+    return {"slab_surfels": int(slab.sum()), "off_plane_1cm": int((slab & (d > 0.01)).sum()),
+            "off_plane_fraction": float((slab & (d > 0.01)).sum() / max(slab.sum(), 1)),
+            "rms_distance_mm": float(np.sqrt(np.mean(d[slab] ** 2)) * 1e3) if slab.any() else float("nan")}
+
+
+def closure_errors(slam, frame_of_index: dict, gt_T) -> list[dict]:
+    """Per accepted closure, the frame's position error against the ground truth before and
+    after the closure, both relative to the first frame (the SLAM's world is the first camera's,
+    and the old surfaces a closure pins down hold that frame). A closure that moves the pose
+    more than 1 cm farther from the truth is false."""
+    G0inv = np.linalg.inv(gt_T[0])
+    out = []
+    for c in slam.events.loop_closures:
+        g = (G0inv @ gt_T[frame_of_index[c["frame"]]])[:3, 3]
+        eb = float(np.linalg.norm(np.asarray(c["pose_before"])[:3, 3] - g))
+        ea = float(np.linalg.norm(np.asarray(c["pose_after"])[:3, 3] - g))
+        out.append({"frame": c["frame"], "error_before_mm": eb * 1e3, "error_after_mm": ea * 1e3, "false": ea > eb + 0.01})
+    return out
+
+
+def summarise(label, slam, ate, cost, elapsed, n) -> dict:
+    ev = slam.events
+    return {
+        "run": label, "ate_rmse_m": ate["ate_rmse_m"], "estimated": int(slam.tracking_ok.sum()), "frames": n,
+        "closures": [{k: c[k] for k in ("frame", "kind", "keyframe", "correction_m", "correction_deg", "constraint_error_m", "ms")}
+                     for c in ev.loop_closures],
+        "rejected_closures": dict(ev.rejected_closures), "reactivations": ev.closure_reactivations,
+        "failures": len(ev.failures),
+        "cost": {k: {"ms_mean": float(np.mean(v)), "fraction_of_frames": len(v) / n} for k, v in cost.items()},
+        "seconds": elapsed,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", choices=("synthetic", "tum"), default="synthetic")
+    ap.add_argument("--preset", default="multi")
+    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--width", type=int, default=320)
+    ap.add_argument("--height", type=int, default=240)
+    ap.add_argument("--active-window", type=int, default=40)
+    ap.add_argument("--drift-deg", type=float, default=0.15)
+    ap.add_argument("--drift-mm", type=float, default=1.0)
+    ap.add_argument("--drift-from", type=int, default=20)
+    ap.add_argument("--drift-to", type=int, default=100)
+    ap.add_argument("--noise", type=int, default=1)
+    ap.add_argument("--data", default="../shared/data/tum_fr1_xyz_250")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+
+    import torch
+
+    from surfels.config import SLAMConfig
+
+    torch.set_num_threads(args.threads)
+    rows = []
+    if args.scene == "synthetic":
+        from objectfusion.synthetic import SyntheticSequence
+
+        seq = SyntheticSequence(preset=args.preset, frames=args.frames, seed=args.seed, noise=bool(args.noise), width=args.width,
+                                height=args.height)
+        frames = list(seq)
+        K = seq.intrinsics
+        drift = drift_motion(args.drift_deg, args.drift_mm)
+        head = (f"synthetic {args.preset} seed {args.seed}, {args.frames} frames {args.width}x{args.height}, "
+                f"noise {'on' if args.noise else 'off'}, drift {args.drift_deg} deg + {args.drift_mm} mm per frame over frames "
+                f"{args.drift_from}-{args.drift_to - 1}, active window {args.active_window}")
+    else:
+        from objectfusion.datasets import open_dataset
+
+        ds = open_dataset(args.data)
+        frames = list(ds)
+        K = ds.intrinsics
+        drift = None
+        head = f"TUM sample {args.data}, {len(frames)} frames, no injected drift, active window {args.active_window}"
+    gt_t = np.array([f.timestamp for f in frames])
+    gt_T = np.stack([f.gt_pose for f in frames])
+    frames = [replace(f, gt_pose=None) for f in frames]
+    for label, enabled in (("without loop closure", False), ("with loop closure", True)):
+        cfg = SLAMConfig()
+        cfg.map.active_window = args.active_window
+        cfg.loop_closure.enabled = enabled
+        slam, ate, cost, elapsed = run(frames, K, cfg, drift, (args.drift_from, args.drift_to), gt_t, gt_T)
+        row = summarise(label, slam, ate, cost, elapsed, len(frames))
+        row["closure_errors"] = closure_errors(slam, {f.index: i for i, f in enumerate(frames)}, gt_T)
+        row["false_closures"] = sum(e["false"] for e in row["closure_errors"])
+        if args.scene == "synthetic":
+            row["wall"] = wall_slab(slam, seq)
+        rows.append(row)
+    print(head + f"; torch threads {args.threads}; machine: 2-core shared CPU, loaded")
+    for r in rows:
+        print(f"{r['run']}: ATE {r['ate_rmse_m'] * 1e3:.2f} mm over {r['estimated']}/{r['frames']} frames, "
+              f"{len(r['closures'])} closures {[(c['frame'], c['kind'], round(c['correction_m'] * 1e3, 1)) for c in r['closures']]}, "
+              f"rejected {r['rejected_closures']}, reactivations {r['reactivations']}, failures {r['failures']}, {r['seconds']:.1f} s")
+        print(f"   false closures: {r['false_closures']}; errors before -> after (mm): "
+              f"{[(e['frame'], round(e['error_before_mm'], 1), round(e['error_after_mm'], 1)) for e in r['closure_errors']]}")
+        if "wall" in r:
+            print(f"   back wall: {r['wall']}")
+        print("   cost: " + ", ".join(f"{k[3:]} {v['ms_mean']:.1f} ms on {v['fraction_of_frames']:.0%} of frames" for k, v in r["cost"].items()))
+    a0, a1 = rows[0]["ate_rmse_m"], rows[1]["ate_rmse_m"]
+    print(f"ATE with / without loop closure: {a1 / a0:.2f} ({(1 - a1 / a0) * 100:.0f} % lower)")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(rows, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()

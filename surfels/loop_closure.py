@@ -1,0 +1,317 @@
+"""Local and global loop closure (ElasticFusion, Whelan et al. 2015, sec. 3.4-3.5).
+
+Surfels not updated for ``map.active_window`` frames are *inactive*: tracking and fusion use only
+the active ones, so a camera that comes back to a place it mapped long ago maps it again, and the
+drift accumulated on the way shows as a second copy of the surface. A closure registers the live
+frame (already tracked against the active model at pose ``T``) to the *inactive* model:
+
+- local closure: the inactive model rendered at ``T``, registered from ``T`` (small drift);
+- global closure: a keyframe of the database (:mod:`surfels.keyframes`: fern retrieval, ORB +
+  PnP-RANSAC; :mod:`surfels.relocalisation` makes the candidates) older than the active window
+  proposes a pose; the inactive model rendered there is registered from that pose (drift beyond
+  the tracker's basin).
+
+Both register with the SLAM's own tracker (:mod:`surfels.tracking`, ICP + RGB). A registration
+``T'`` is accepted only when its inliers, residuals and conditioning agree (relative to the
+trusted tracked frames, :meth:`surfels.tracking_quality.TrackingMonitor.reference`). Then
+``H = T' T^-1`` maps the active model onto the inactive one, and the closure
+
+1. samples constraints: points of the active model in view (source ``s``, destination ``H s``) and
+   points of the inactive model in view pinned where they are;
+2. fits an embedded deformation graph over the whole map (:mod:`surfels.deformation_graph`) and
+   rejects the closure when the graph cannot meet its constraints (a registration that bends the
+   map is not a loop);
+3. moves every surfel's position and normal, the pose history and the keyframes' poses with the
+   graph; the current pose becomes ``H T``; the inactive surfels in view become active again, so
+   fusion merges the next frames into them;
+4. records a :class:`MapDeformation` that holders of world-frame data attached to the map (an
+   application's object anchors) apply through :meth:`MapDeformation.displacement` or
+   :meth:`MapDeformation.deform_points`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from surfels.deformation_graph import DeformationGraph, DeformationGraphConfig
+from surfels.keyframes import gray_image
+from surfels.render import render_map
+from surfels.trajectory import rotation_angle_deg
+
+
+@dataclass
+class LoopClosureConfig:
+    """When closures are tried and what a registration must show to be accepted."""
+
+    # Try local and global loop closures at all.
+    enabled: bool = True
+    # Local closure: register the live frame against the inactive model every this many frames
+    # (1 = every tracked frame, as ElasticFusion). Each try renders the inactive model (about a
+    # tracking render) and, when it covers enough of the view, runs one tracking solve.
+    local_every: int = 2
+    # Global closure: query the keyframe database every this many tracked frames (a fern code,
+    # plus ORB + PnP when an old keyframe is similar enough). 0 = no global closure.
+    global_every: int = 5
+    # A closure is tried only when the inactive model rendered at the pose (splatted, hole-free)
+    # covers at least this fraction of the render's pixels: a sliver of old surface constrains
+    # the registration badly and would bend the map to it.
+    min_inactive_coverage: float = 0.25
+    # The inactive model needs at least this many stable surfels before any try (nothing to close on).
+    min_inactive_surfels: int = 2000
+    # Registration acceptance, relative to the trusted tracked frames' medians (the reference of
+    # surfels.tracking_quality). Inliers among the pairs that associated, as a multiple of the
+    # reference: lower than tracking's, because the inactive model is only part of the view and
+    # live points of the active surfaces in front of it associate with it without agreeing.
+    min_relative_inlier_fraction: float = 0.5
+    # Fraction of the inactive render's pixels that must be ICP inliers (the live frame explains
+    # most of the old surface it looks at).
+    min_covered_inliers: float = 0.5
+    # Point-to-plane and photometric RMSE at most this multiple of the reference (never failing
+    # below the floors of surfels.tracking_quality).
+    max_relative_icp_rmse: float = 1.5
+    max_relative_rgb_rmse: float = 1.5
+    # Smallest eigenvalue of the Jacobi-scaled 6x6 system (unit-free, eigenvalues sum to 6):
+    # stricter than tracking's 1e-3, since a closure moves the whole map; correct TUM and
+    # synthetic frames show >= 0.03.
+    min_eigenvalue: float = 0.01
+    # A correction below both of these (metres, degrees) is no drift worth a deformation: the
+    # inactive surfels in view are made active again (fusion merges into them) and the map stays.
+    min_correction_m: float = 0.002
+    min_correction_deg: float = 0.2
+    # A correction larger than either of these is not a local closure (the tracker's basin is
+    # ~the 10 cm association gate); global closures may be larger.
+    max_local_correction_m: float = 0.1
+    max_local_correction_deg: float = 10.0
+    # Constraints: every this-many-th pixel of the renders (in each direction) gives one.
+    constraint_stride: int = 6
+    # Reject the closure when the fitted graph misses its constraints by more than this RMS
+    # distance (metres): a consistent loop is met to a few millimetres.
+    max_constraint_error_m: float = 0.01
+    # Global closure: keyframes at least this many frames older than the frame are candidates
+    # (0 = the map's active window: a younger keyframe's surfels are still active, which local
+    # closure and tracking handle).
+    global_min_age: int = 0
+    # Global closure: retrieved keyframes whose fern dissimilarity exceeds this are not tried
+    # (views 2 cm / 1.5 degrees apart differ in 5-10 % of the ferns, unrelated views in 25-40 %).
+    global_max_dissimilarity: float = 0.3
+    # Keyframes retrieved per global check.
+    global_top_k: int = 2
+    deformation: DeformationGraphConfig = field(default_factory=DeformationGraphConfig)
+
+
+@dataclass
+class MapDeformation:
+    """One applied map deformation.
+
+    frame: the frame (``RGBDFrame.index``) that closed the loop; kind: "local" or "global";
+    graph: the fitted deformation graph (world frame, times in the SLAM's step counter);
+    map_generation: the map's generation the displacements' rows refer to;
+    surfel_displacement: (N, 3) float32 tensor, how far each surfel moved (metres, world frame).
+    """
+
+    frame: int
+    kind: str
+    graph: DeformationGraph
+    map_generation: int
+    surfel_displacement: torch.Tensor
+
+    def deform_points(self, points_w: np.ndarray) -> np.ndarray:
+        """(P, 3) world points (metres) moved with the graph by their nearest nodes in space."""
+        pts = np.asarray(points_w, dtype=np.float64).reshape(-1, 3)
+        if len(pts) == 0:
+            return pts.copy()
+        out, _ = self.graph.deform(pts)
+        return out.double().cpu().numpy()
+
+    def displacement(self, rows: torch.Tensor) -> np.ndarray:
+        """(3,) mean displacement (metres) of the surfels ``rows`` (bool mask or indices) of the
+        map generation :attr:`map_generation`; zeros when ``rows`` selects none."""
+        d = self.surfel_displacement[rows]
+        return d.mean(0).double().cpu().numpy() if len(d) else np.zeros(3)
+
+
+_NO_VIEW = "no inactive view"
+_REACTIVATED = "aligned (reactivated)"
+
+
+def _correction(H: np.ndarray) -> tuple[float, float]:
+    return float(np.linalg.norm(H[:3, 3])), rotation_angle_deg(H[:3, :3])
+
+
+class LoopCloser:
+    """Tries local and global closures after each tracked frame of a :class:`surfels.slam.SurfelSLAM`.
+
+    It reads and edits the SLAM's map, pose history and keyframes, and records its closures in
+    the SLAM's :class:`surfels.tracking_quality.TrackingEvents` (``loop_closures``,
+    ``rejected_closures``)."""
+
+    def __init__(self, config: LoopClosureConfig) -> None:
+        self.config = config
+        self.pending: list[MapDeformation] = []
+        """Deformations applied since the last :meth:`pop_deformations`."""
+        self.stats = {"local_checks": 0, "global_checks": 0}
+
+    def pop_deformations(self) -> list[MapDeformation]:
+        out, self.pending = self.pending, []
+        return out
+
+    # ------------------------------------------------------------------------------------------
+
+    def after_tracking(self, slam, frame, depth_f, color_f, pose: np.ndarray, now: int, exclude, stats: dict) -> np.ndarray:
+        """The pose of a trusted tracked frame after any closure (``pose`` when none happens).
+        ``exclude``: pixels left out of tracking (fusion resolution) or None."""
+        cfg = self.config
+        if not cfg.enabled:
+            return pose
+        smap = slam.map
+        inactive = ~slam.active_mask() & smap.stable_mask(slam.config.map.confidence_threshold)
+        if int(inactive.sum()) < cfg.min_inactive_surfels:
+            return pose
+        ev = slam.events
+        if cfg.local_every > 0 and now % cfg.local_every == 0:
+            t = time.perf_counter()
+            self.stats["local_checks"] += 1
+            new_pose, why = self._try(slam, frame, depth_f, color_f, pose, pose, now, inactive, exclude, "local", -1)
+            stats["ms_local_closure"] = (time.perf_counter() - t) * 1e3
+            stats["local_closure"] = why or "accepted"
+            if why is None:
+                return new_pose
+            if why == _REACTIVATED:
+                ev.closure_reactivations += 1
+            elif why != _NO_VIEW:
+                ev.rejected_closures[why] = ev.rejected_closures.get(why, 0) + 1
+        db = slam.keyframes
+        if cfg.global_every > 0 and db is not None and len(db) and now % cfg.global_every == 0:
+            t = time.perf_counter()
+            self.stats["global_checks"] += 1
+            new_pose = self._try_global(slam, frame, depth_f, color_f, pose, now, inactive, exclude)
+            stats["ms_global_check"] = (time.perf_counter() - t) * 1e3
+            if new_pose is not None:
+                return new_pose
+        return pose
+
+    def _try_global(self, slam, frame, depth_f, color_f, pose, now, inactive, exclude):
+        from surfels.relocalisation import relocalisation_candidates
+
+        cfg = self.config
+        db = slam.keyframes
+        min_age = cfg.global_min_age or slam.config.map.active_window
+        code = db.encode(frame.color, frame.depth)
+        retrieved = [(kf, d) for kf, d in db.nearest(code, cfg.global_top_k)
+                     if frame.index - kf.frame >= min_age and d <= cfg.global_max_dissimilarity]
+        if not retrieved:
+            return None
+        uv, desc = db.extractor.extract(gray_image(frame.color))
+        cands = relocalisation_candidates(retrieved, uv, desc, db.extractor, slam.intrinsics, slam.config.relocalisation, None)
+        ev = slam.events
+        for c in cands:
+            new_pose, why = self._try(slam, frame, depth_f, color_f, pose, c.T_wc, now, inactive, exclude, "global", c.keyframe)
+            if why is None:
+                return new_pose
+            if why == _REACTIVATED:
+                ev.closure_reactivations += 1
+                return None
+            key = f"global: {why}"
+            ev.rejected_closures[key] = ev.rejected_closures.get(key, 0) + 1
+        return None
+
+    # ------------------------------------------------------------------------------------------
+
+    def _register(self, slam, frame, depth_f, color_f, start: np.ndarray, inactive, exclude):
+        """(tracking result, inactive render at ``start``) or (None, reason)."""
+        cfg = self.config
+        rc, K_r = slam.config.render, slam._tracking_render_intrinsics()
+        render = render_map(slam.map, start, K_r, mask=inactive, splat_max=rc.view_splat_max)
+        covered = int((render.index >= 0).sum())
+        if covered < cfg.min_inactive_coverage * render.index.numel():
+            return None, _NO_VIEW
+        res = slam._track(frame, depth_f, color_f, render, start, exclude)
+        if not res.ok:
+            return None, f"registration failed ({res.reason})"
+        s, ref = res.stats, slam._monitor.reference()
+        q = slam.config.quality
+        inl_frac = s["inliers"] / max(s["associated"], 1)
+        if "inlier_fraction" in ref and inl_frac < cfg.min_relative_inlier_fraction * ref["inlier_fraction"]:
+            return None, "few inliers among associations"
+        if s["inliers"] < cfg.min_covered_inliers * covered:
+            return None, "little of the inactive view explained"
+        if "icp_rmse_m" in ref and s["icp_rmse_m"] > max(q.icp_rmse_floor_m, cfg.max_relative_icp_rmse * ref["icp_rmse_m"]):
+            return None, "high icp residual"
+        if "rgb_rmse" in ref and s["rgb_rmse"] > max(q.rgb_rmse_floor, cfg.max_relative_rgb_rmse * ref["rgb_rmse"]):
+            return None, "high photometric residual"
+        if not s["min_eigenvalue"] >= cfg.min_eigenvalue:
+            return None, "ill-conditioned"
+        return (res, render), ""
+
+    def _try(self, slam, frame, depth_f, color_f, pose, start, now, inactive, exclude, kind: str, keyframe: int):
+        """(new pose, None) after an accepted closure, or (pose, reason it was not)."""
+        cfg = self.config
+        t0 = time.perf_counter()
+        out, why = self._register(slam, frame, depth_f, color_f, start, inactive, exclude)
+        if out is None:
+            return pose, why
+        res, inactive_render = out
+        T_new = np.asarray(res.T_wc, dtype=np.float64)
+        H = T_new @ np.linalg.inv(pose)
+        dt, dr = _correction(H)
+        if kind == "local" and (dt > cfg.max_local_correction_m or dr > cfg.max_local_correction_deg):
+            return pose, "local correction too large"
+        smap = slam.map
+        if dt < cfg.min_correction_m and dr < cfg.min_correction_deg:
+            # Aligned already: the old surface is simply taken back into the active model.
+            seen = inactive_render.index[inactive_render.index >= 0]
+            smap.t[seen] = now
+            return pose, _REACTIVATED
+        # Constraints: the active model in view moves by H; the inactive model in view stays.
+        K_r = slam._tracking_render_intrinsics()
+        act = slam.render_active(pose, K_r)
+        st = max(1, cfg.constraint_stride)
+        a_idx = act.index[::st, ::st]
+        a_ok = a_idx >= 0
+        src_a = act.vertex[::st, ::st][a_ok].double().cpu().numpy()
+        t_a = smap.t0[a_idx[a_ok]].cpu().numpy()
+        # the inactive model seen from the corrected pose (where the live frame registered)
+        pin_render = render_map(smap, T_new, K_r, mask=inactive, splat_max=slam.config.render.view_splat_max)
+        p_idx = pin_render.index[::st, ::st]
+        p_ok = p_idx >= 0
+        pins = pin_render.vertex[::st, ::st][p_ok].double().cpu().numpy()
+        t_p = smap.t0[p_idx[p_ok]].cpu().numpy()
+        if len(src_a) < 10 or len(pins) < 10:
+            return pose, "too few constraints"
+        dst_a = src_a @ H[:3, :3].T + H[:3, 3]
+        graph = DeformationGraph(smap.position.double().cpu().numpy(), smap.t0.cpu().numpy(), cfg.deformation)
+        err = graph.optimise(np.concatenate([src_a, pins]), np.concatenate([dst_a, pins]), np.concatenate([t_a, t_p]))
+        if not err <= cfg.max_constraint_error_m:
+            return pose, "deformation misses its constraints"
+        # Apply: surfels, pose history, keyframes.
+        old = smap.position.clone()
+        new_pos, new_n = graph.deform(smap.position, smap.t0, normals=smap.normal)
+        smap.position.copy_(new_pos)
+        smap.normal.copy_(new_n)
+        slam._deform_history(graph)
+        seen = pin_render.index[pin_render.index >= 0]
+        smap.t[seen] = now  # the old surface in view is active again: fusion merges into it
+        self.pending.append(MapDeformation(int(frame.index), kind, graph, int(smap.generation), smap.position - old))
+        slam.events.loop_closures.append({
+            "frame": int(frame.index), "kind": kind, "keyframe": int(keyframe),
+            "correction_m": dt, "correction_deg": dr, "constraints": int(len(src_a) + len(pins)),
+            "constraint_error_m": err, "inliers": int(res.stats["inliers"]),
+            "icp_rmse_m": float(res.stats["icp_rmse_m"]), "ms": (time.perf_counter() - t0) * 1e3,
+            "pose_before": np.asarray(pose, dtype=np.float64).round(6).tolist(),
+            "pose_after": T_new.round(6).tolist(),
+        })
+        return T_new, None
+
+    # ------------------------------------------------------------------------------------------
+
+    def state_dict(self) -> dict:
+        """Counters (the closures themselves are in the SLAM's events; pending deformations are
+        consumed each frame and not saved)."""
+        return {"local_checks": int(self.stats["local_checks"]), "global_checks": int(self.stats["global_checks"])}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.stats = {"local_checks": int(state.get("local_checks", 0)), "global_checks": int(state.get("global_checks", 0))}

@@ -1,0 +1,155 @@
+"""Deformation graph (surfels.deformation_graph) and what moves with a loop closure's deformation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from surfels.deformation_graph import DeformationGraph, DeformationGraphConfig
+from surfels.loop_closure import MapDeformation
+from surfels.map import SurfelMap
+
+
+def _wall(nx: int = 201, ny: int = 101):
+    """A flat wall z = 2 m, x in [-1, 1], y in [-0.5, 0.5]; mapped by a camera sweeping along +x,
+    so creation time grows with x. Returns (flat points, times)."""
+    xs, ys = np.meshgrid(np.linspace(-1, 1, nx), np.linspace(-0.5, 0.5, ny))
+    flat = np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, 2.0)], 1)
+    times = np.round((flat[:, 0] + 1) * 50).astype(np.int64)
+    return flat, times
+
+
+def test_graph_restores_a_bent_wall_to_flat_within_2mm():
+    flat, times = _wall()
+    bend = 0.08 * ((flat[:, 0] + 1) / 2) ** 2  # drift grows along the sweep: 8 cm at the far end
+    bent = flat.copy()
+    bent[:, 2] += bend
+    # Normals of the bent wall: the surface z = 2 + 0.02 (x + 1)^2 has slope 0.04 (x + 1).
+    slope = 0.04 * (bent[:, 0] + 1)
+    normals = np.stack([slope, np.zeros_like(slope), -np.ones_like(slope)], 1)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    rng = np.random.default_rng(0)
+    c = rng.choice(len(flat), 200, replace=False)  # constraints at 200 of the 20k points
+    g = DeformationGraph(bent, times, DeformationGraphConfig(num_nodes=100))
+    err = g.optimise(bent[c], flat[c], times[c])
+    assert err < 5e-4
+    out, n = g.deform(bent, times, normals=normals)
+    d = out.double().numpy() - flat
+    assert np.abs(bend).max() > 0.079
+    assert np.linalg.norm(d, axis=1).max() < 0.002
+    # the normals come back to the flat wall's (0, 0, -1) within a degree
+    assert np.degrees(np.arccos(np.clip(-n[:, 2].double().numpy(), -1, 1))).max() < 1.0
+
+
+def test_rigid_motion_is_reproduced_exactly_and_pins_hold():
+    """Points after t = 60 moved rigidly (2 degrees about a vertical axis through (0.5, 0, 2),
+    then 3 cm along x), points before pinned: away from the step between them (20 time units
+    either side) the graph moves each side as its constraints say, and rotations stay rotations."""
+    flat, times = _wall(101, 51)
+    a = np.radians(2.0)
+    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    c = np.array([0.5, 0.0, 2.0])
+    late = times > 60
+    dst = flat.copy()
+    dst[late] = (flat[late] - c) @ R.T + c + np.array([0.03, 0.0, 0.0])
+    g = DeformationGraph(flat, times, DeformationGraphConfig(num_nodes=100))
+    g.optimise(flat[::7], dst[::7], times[::7])
+    out, _ = g.deform(flat, times)
+    err = np.linalg.norm(out.double().numpy() - dst, axis=1)
+    assert err[times < 40].max() < 2e-3 and err[times > 80].max() < 2e-3
+    away = (g.node_times < 40) | (g.node_times > 80)
+    AtA = np.einsum("jba,jbc->jac", g.A[away], g.A[away])
+    assert np.abs(AtA - np.eye(3)).max() < 1e-2
+
+
+def test_same_place_different_time_moves_differently():
+    """Two copies of one wall, mapped at t in [0, 100] and again at t in [1000, 1100] 4 cm off:
+    the time-windowed node choice lets the graph pull the late copy onto the early one while the
+    early copy, pinned, stays."""
+    flat, times = _wall(61, 31)
+    late = flat + np.array([0.0, 0.0, 0.04])
+    pts = np.concatenate([flat, late])
+    tim = np.concatenate([times, times + 1000])
+    g = DeformationGraph(pts, tim, DeformationGraphConfig(num_nodes=120))
+    src = np.concatenate([flat[::5], late[::5]])
+    dst = np.concatenate([flat[::5], flat[::5]])
+    g.optimise(src, dst, np.concatenate([times[::5], times[::5] + 1000]))
+    out, _ = g.deform(pts, tim)
+    assert np.abs(out.double().numpy() - np.concatenate([flat, flat])).max() < 3e-3
+
+
+def test_poses_move_with_the_graph():
+    flat, times = _wall(61, 31)
+    shift = np.array([0.05, -0.02, 0.01])
+    g = DeformationGraph(flat, times, DeformationGraphConfig(num_nodes=50))
+    g.optimise(flat[::3], flat[::3] + shift, times[::3])
+    T = np.tile(np.eye(4), (3, 1, 1))
+    T[:, :3, 3] = [[-0.5, 0.0, 1.0], [0.0, 0.1, 1.0], [0.5, 0.0, 1.0]]
+    out = g.deform_poses(T, np.array([25, 50, 75]))
+    assert np.abs(out[:, :3, 3] - (T[:, :3, 3] + shift)).max() < 2e-3
+    for Rm in out[:, :3, :3]:
+        assert abs(np.linalg.det(Rm) - 1) < 1e-9 and np.degrees(np.arccos((np.trace(Rm) - 1) / 2)) < 0.5
+
+
+def test_state_dict_round_trip():
+    flat, times = _wall(31, 11)
+    g = DeformationGraph(flat, times, DeformationGraphConfig(num_nodes=20))
+    g.optimise(flat[::4], flat[::4] + 0.01, times[::4])
+    h = DeformationGraph.from_state_dict(g.state_dict(), g.config)
+    a, _ = g.deform(flat, times)
+    b, _ = h.deform(flat, times)
+    assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="do not fit"):
+        DeformationGraph.from_state_dict({**g.state_dict(), "t": np.zeros((3, 3))})
+
+
+def test_labels_and_target_anchors_move_with_a_deformation():
+    """A labelled object (instance 7) on a wall whose late part a closure shifts 5 cm: the
+    surfels carry their label rows to the new place and the target's anchor moves with them; a
+    target without surfels moves with the graph at its centre."""
+    from objectfusion.labelling.map_channels import ensure_label_channels, label_state
+    from objectfusion.targets.map_deformation import apply_map_deformation
+    from objectfusion.targets.target_map import GlobalTargetMap, Target
+    from objectfusion.targets.boxes import Box
+
+    flat, times = _wall(61, 31)
+    smap = SurfelMap(1024)
+    n = len(flat)
+    smap.append(torch.as_tensor(flat, dtype=torch.float32), torch.tensor([[0, 0, -1.0]]).expand(n, 3),
+                torch.full((n, 3), 0.5), torch.full((n,), 0.01), torch.full((n,), 20.0), torch.as_tensor(times, dtype=torch.int32))
+    ensure_label_channels(smap, 4)
+    state = label_state(smap)
+    obj = (np.abs(flat[:, 0] - 0.6) < 0.1) & (np.abs(flat[:, 1]) < 0.1)  # in the late (moved) part
+    state.instance[torch.as_tensor(obj)] = 7
+    state.top[torch.as_tensor(obj)] = 41
+    shift = np.array([0.05, 0.0, 0.0])
+    dst = flat.copy()
+    dst[times > 60] += shift
+    g = DeformationGraph(flat, times, DeformationGraphConfig(num_nodes=60))
+    g.optimise(flat[::3], dst[::3], times[::3])
+    old = smap.position.clone()
+    new, nn = g.deform(smap.position, smap.t0, normals=smap.normal)
+    smap.position.copy_(new)
+    smap.normal.copy_(nn)
+    d = MapDeformation(10, "local", g, smap.generation, smap.position - old)
+
+    tm = GlobalTargetMap()
+    box = Box(0.0, 0.0, 10.0, 10.0, "cup", 41, 0.9)
+    t7 = Target(7, "cup", 41, 0.9, np.array([0.6, 0.0, 2.0]), np.array([0.2, 0.2, 0.01]), 0, box)
+    t8 = Target(8, "book", 73, 0.9, np.array([-0.8, 0.0, 2.0]), None, 0, box)  # early part: pinned
+    _install_targets(tm, [t7, t8])
+    assert apply_map_deformation(tm, d, label_state(smap).instance) == 2
+    labelled = (label_state(smap).instance[:, 0] == 7).numpy()
+    assert labelled.sum() == obj.sum()
+    # the label rows went with their surfels: their positions are the object's moved ones
+    np.testing.assert_allclose(smap.position.numpy()[labelled].mean(0), flat[obj].mean(0) + shift, atol=2e-3)
+    np.testing.assert_allclose(tm.target(7).center_w, [0.65, 0.0, 2.0], atol=2e-3)
+    np.testing.assert_allclose(tm.target(7).extent, [0.2, 0.2, 0.01])
+    np.testing.assert_allclose(tm.target(8).center_w, [-0.8, 0.0, 2.0], atol=2e-3)
+
+
+def _install_targets(tm, targets) -> None:
+    """Targets put straight into a map (as its update would have created them)."""
+    for t in targets:
+        tm._targets[t.id] = t
