@@ -96,15 +96,18 @@ def wall_slab(slam, seq) -> dict:
             "rms_distance_mm": float(np.sqrt(np.mean(d[slab] ** 2)) * 1e3) if slab.any() else float("nan")}
 
 
-def closure_errors(slam, frame_of_index: dict, gt_T) -> list[dict]:
+def closure_errors(slam, stamp_of_index: dict, first_stamp: float, gt_t, gt_T) -> list[dict]:
     """Per accepted closure, the frame's position error against the ground truth before and
     after the closure, both relative to the first frame (the SLAM's world is the first camera's,
     and the old surfaces a closure pins down hold that frame). A closure that moves the pose
     more than 1 cm farther from the truth is false."""
-    G0inv = np.linalg.inv(gt_T[0])
+    def gt_at(stamp: float) -> np.ndarray:
+        return gt_T[int(np.argmin(np.abs(gt_t - stamp)))]
+
+    G0inv = np.linalg.inv(gt_at(first_stamp))
     out = []
     for c in slam.events.loop_closures:
-        g = (G0inv @ gt_T[frame_of_index[c["frame"]]])[:3, 3]
+        g = (G0inv @ gt_at(stamp_of_index[c["frame"]]))[:3, 3]
         eb = float(np.linalg.norm(np.asarray(c["pose_before"])[:3, 3] - g))
         ea = float(np.linalg.norm(np.asarray(c["pose_after"])[:3, 3] - g))
         out.append({"frame": c["frame"], "error_before_mm": eb * 1e3, "error_after_mm": ea * 1e3, "false": ea > eb + 0.01})
@@ -167,9 +170,17 @@ def main() -> None:
         frames = list(ds)
         K = ds.intrinsics
         drift = None
+        from pathlib import Path
+
+        from surfels.trajectory import read_tum_trajectory
+
+        tum_gt = read_tum_trajectory(Path(args.data) / "groundtruth.txt")
         head = f"TUM sample {args.data}, {len(frames)} frames, no injected drift, active window {args.active_window}"
-    gt_t = np.array([f.timestamp for f in frames])
-    gt_T = np.stack([f.gt_pose for f in frames])
+    if args.scene == "synthetic":
+        gt_t = np.array([f.timestamp for f in frames])
+        gt_T = np.stack([f.gt_pose for f in frames])
+    else:
+        gt_t, gt_T = tum_gt
     frames = [replace(f, gt_pose=None) for f in frames]
     for label, enabled in (("without loop closure", False), ("with loop closure", True)):
         cfg = SLAMConfig()
@@ -177,7 +188,7 @@ def main() -> None:
         cfg.loop_closure.enabled = enabled
         slam, ate, cost, elapsed = run(frames, K, cfg, drift, (args.drift_from, args.drift_to), gt_t, gt_T)
         row = summarise(label, slam, ate, cost, elapsed, len(frames))
-        row["closure_errors"] = closure_errors(slam, {f.index: i for i, f in enumerate(frames)}, gt_T)
+        row["closure_errors"] = closure_errors(slam, {f.index: f.timestamp for f in frames}, frames[0].timestamp, gt_t, gt_T)
         row["false_closures"] = sum(e["false"] for e in row["closure_errors"])
         if args.scene == "synthetic":
             row["wall"] = wall_slab(slam, seq)

@@ -399,8 +399,11 @@ slam:
 
   # When closures are tried and what a registration must show to be accepted.
   loop_closure:
-    # Try local and global loop closures at all.
-    enabled: true
+    # Try local and global loop closures at all. Off by default: on the synthetic loop with drift
+    # injected into the odometry (bench/bench_loop_closure.py) the closures it accepts do not yet
+    # lower the ATE (see the README), so the engine keeps its frame-to-model behaviour unless
+    # asked.
+    enabled: false
     # Local closure: register the live frame against the inactive model every this many frames (1
     # = every tracked frame, as ElasticFusion). Each try renders the inactive model (about a
     # tracking render) and, when it covers enough of the view, runs one tracking solve.
@@ -423,12 +426,28 @@ slam:
     # Fraction of the inactive render's pixels that must be ICP inliers (the live frame explains
     # most of the old surface it looks at).
     min_covered_inliers: 0.5
-    # Point-to-plane and photometric RMSE at most this multiple of the reference (never failing
-    # below the floors of surfels.tracking_quality).
+    # Point-to-plane and photometric RMSE at most this multiple of the reference, never failing
+    # below the floors that follow.
     max_relative_icp_rmse: 1.5
-    # Point-to-plane and photometric RMSE at most this multiple of the reference (never failing
-    # below the floors of surfels.tracking_quality).
+    # Point-to-plane and photometric RMSE at most this multiple of the reference, never failing
+    # below the floors that follow.
     max_relative_rgb_rmse: 1.5
+    # Floors of the residual tests (metres; intensity in [0, 1]), as tracking's
+    # (surfels.tracking_quality). The inactive model is made of pieces that went inactive at
+    # different times, each carrying the drift of its time, so even a right registration leaves
+    # their spread as residual (synthetic loop drifting 0.03 deg + 0.3 mm per frame: 1.0-1.25 cm
+    # and 0.026-0.043 at corrections of 2-5 cm / 1.3-1.7 deg matching the injected drift); but
+    # raising the floor to 1.5 cm let through a closure that raised the ATE (10.4 -> 25.3 mm), so
+    # the strict floors stay.
+    icp_rmse_floor_m: 0.005
+    # Floors of the residual tests (metres; intensity in [0, 1]), as tracking's
+    # (surfels.tracking_quality). The inactive model is made of pieces that went inactive at
+    # different times, each carrying the drift of its time, so even a right registration leaves
+    # their spread as residual (synthetic loop drifting 0.03 deg + 0.3 mm per frame: 1.0-1.25 cm
+    # and 0.026-0.043 at corrections of 2-5 cm / 1.3-1.7 deg matching the injected drift); but
+    # raising the floor to 1.5 cm let through a closure that raised the ATE (10.4 -> 25.3 mm), so
+    # the strict floors stay.
+    rgb_rmse_floor: 0.05
     # Smallest eigenvalue of the Jacobi-scaled 6x6 system (unit-free, eigenvalues sum to 6):
     # stricter than tracking's 1e-3, since a closure moves the whole map; correct TUM and
     # synthetic frames show >= 0.03.

@@ -47,8 +47,10 @@ from surfels.trajectory import rotation_angle_deg
 class LoopClosureConfig:
     """When closures are tried and what a registration must show to be accepted."""
 
-    # Try local and global loop closures at all.
-    enabled: bool = True
+    # Try local and global loop closures at all. Off by default: on the synthetic loop with drift
+    # injected into the odometry (bench/bench_loop_closure.py) the closures it accepts do not yet
+    # lower the ATE (see the README), so the engine keeps its frame-to-model behaviour unless asked.
+    enabled: bool = False
     # Local closure: register the live frame against the inactive model every this many frames
     # (1 = every tracked frame, as ElasticFusion). Each try renders the inactive model (about a
     # tracking render) and, when it covers enough of the view, runs one tracking solve.
@@ -70,10 +72,19 @@ class LoopClosureConfig:
     # Fraction of the inactive render's pixels that must be ICP inliers (the live frame explains
     # most of the old surface it looks at).
     min_covered_inliers: float = 0.5
-    # Point-to-plane and photometric RMSE at most this multiple of the reference (never failing
-    # below the floors of surfels.tracking_quality).
+    # Point-to-plane and photometric RMSE at most this multiple of the reference, never failing
+    # below the floors that follow.
     max_relative_icp_rmse: float = 1.5
     max_relative_rgb_rmse: float = 1.5
+    # Floors of the residual tests (metres; intensity in [0, 1]), as tracking's
+    # (surfels.tracking_quality). The inactive model is made of pieces that went inactive at
+    # different times, each carrying the drift of its time, so even a right registration leaves
+    # their spread as residual (synthetic loop drifting 0.03 deg + 0.3 mm per frame: 1.0-1.25 cm
+    # and 0.026-0.043 at corrections of 2-5 cm / 1.3-1.7 deg matching the injected drift); but
+    # raising the floor to 1.5 cm let through a closure that raised the ATE (10.4 -> 25.3 mm), so
+    # the strict floors stay.
+    icp_rmse_floor_m: float = 0.005
+    rgb_rmse_floor: float = 0.05
     # Smallest eigenvalue of the Jacobi-scaled 6x6 system (unit-free, eigenvalues sum to 6):
     # stricter than tracking's 1e-3, since a closure moves the whole map; correct TUM and
     # synthetic frames show >= 0.03.
@@ -233,15 +244,14 @@ class LoopCloser:
         if not res.ok:
             return None, f"registration failed ({res.reason})"
         s, ref = res.stats, slam._monitor.reference()
-        q = slam.config.quality
         inl_frac = s["inliers"] / max(s["associated"], 1)
         if "inlier_fraction" in ref and inl_frac < cfg.min_relative_inlier_fraction * ref["inlier_fraction"]:
             return None, "few inliers among associations"
         if s["inliers"] < cfg.min_covered_inliers * covered:
             return None, "little of the inactive view explained"
-        if "icp_rmse_m" in ref and s["icp_rmse_m"] > max(q.icp_rmse_floor_m, cfg.max_relative_icp_rmse * ref["icp_rmse_m"]):
+        if "icp_rmse_m" in ref and s["icp_rmse_m"] > max(cfg.icp_rmse_floor_m, cfg.max_relative_icp_rmse * ref["icp_rmse_m"]):
             return None, "high icp residual"
-        if "rgb_rmse" in ref and s["rgb_rmse"] > max(q.rgb_rmse_floor, cfg.max_relative_rgb_rmse * ref["rgb_rmse"]):
+        if "rgb_rmse" in ref and s["rgb_rmse"] > max(cfg.rgb_rmse_floor, cfg.max_relative_rgb_rmse * ref["rgb_rmse"]):
             return None, "high photometric residual"
         if not s["min_eigenvalue"] >= cfg.min_eigenvalue:
             return None, "ill-conditioned"
@@ -308,10 +318,21 @@ class LoopCloser:
 
     # ------------------------------------------------------------------------------------------
 
-    def state_dict(self) -> dict:
-        """Counters (the closures themselves are in the SLAM's events; pending deformations are
-        consumed each frame and not saved)."""
-        return {"local_checks": int(self.stats["local_checks"]), "global_checks": int(self.stats["global_checks"])}
+    def state_dict(self, events=None) -> dict:
+        """Counters and, given the SLAM's ``events``, its closure record (accepted closures,
+        rejections by reason, reactivations): plain JSON values. Pending deformations are consumed
+        each frame and not saved; the graph of a closure is applied at once and not kept."""
+        out = {"local_checks": int(self.stats["local_checks"]), "global_checks": int(self.stats["global_checks"])}
+        if events is not None:
+            out.update(loop_closures=[dict(c) for c in events.loop_closures],
+                       rejected_closures={str(k): int(v) for k, v in events.rejected_closures.items()},
+                       closure_reactivations=int(events.closure_reactivations))
+        return out
 
-    def load_state_dict(self, state: dict) -> None:
+    def load_state_dict(self, state: dict, events=None) -> None:
+        """Restore :meth:`state_dict` (into ``events`` too, when given)."""
         self.stats = {"local_checks": int(state.get("local_checks", 0)), "global_checks": int(state.get("global_checks", 0))}
+        if events is not None:
+            events.loop_closures = [dict(c) for c in state.get("loop_closures", [])]
+            events.rejected_closures = {str(k): int(v) for k, v in state.get("rejected_closures", {}).items()}
+            events.closure_reactivations = int(state.get("closure_reactivations", 0))

@@ -454,7 +454,7 @@ class SurfelSLAM:
             "frame": int(self._frame),
             "initialised": bool(self._initialised),
             "map_generation": int(self.map.generation),
-            "loop_closure": self._closer.state_dict() if self._closer is not None else {},
+            "loop_closure": self._closer.state_dict(self._monitor.events) if self._closer is not None else {},
         }
 
     def load_state_dict(self, state: dict, surfel_map: SurfelMap) -> None:
@@ -484,5 +484,5 @@ class SurfelSLAM:
             surfel_map = surfel_map.to(self.device)
         surfel_map.generation = int(state.get("map_generation", 0))
         if self._closer is not None:
-            self._closer.load_state_dict(state.get("loop_closure", {}))
+            self._closer.load_state_dict(state.get("loop_closure", {}), self._monitor.events)
         self.map = surfel_map

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -153,3 +155,79 @@ def _install_targets(tm, targets) -> None:
     """Targets put straight into a map (as its update would have created them)."""
     for t in targets:
         tm._targets[t.id] = t
+
+
+# ------------------------------------------------------------------------------------------------
+# SurfelSLAM end to end: an undetected odometry error is found and closed when the camera returns.
+
+
+def _pan(n: int):
+    """The camera near the room's centre pans right, back through its start, left and back
+    (sin profile, +-40 degrees, <= 2.8 degrees per frame), looking slightly down: the start
+    view's surfels go inactive while it looks right, and come back into view at frames 35-50."""
+    from test_slam import look_at
+
+    poses = []
+    for i in range(n):
+        a = math.radians(40.0) * math.sin(2 * math.pi * i / n)
+        eye = [0.0, 0.2, 0.3]
+        poses.append(look_at(eye, [2.0 * math.sin(a), 0.8, 0.3 + 2.0 * math.cos(a)]))
+    return poses
+
+
+def _shift_active(slam, W: np.ndarray) -> None:
+    """An odometry error: the last pose, the motion model's poses and the active surfels move by
+    the world motion ``W`` (the inactive map stays), as if the tracker had drifted by ``W``."""
+    act = slam.active_mask()
+    R = torch.as_tensor(W[:3, :3], dtype=torch.float32)
+    t = torch.as_tensor(W[:3, 3], dtype=torch.float32)
+    slam.map.position[act] = slam.map.position[act] @ R.T + t
+    slam.map.normal[act] = slam.map.normal[act] @ R.T
+    slam._poses[-1] = W @ slam._poses[-1]
+    slam._good_poses[-2:] = [W @ p for p in slam._good_poses[-2:]]
+
+
+def test_revisit_registers_against_the_inactive_model_and_state_survives():
+    """No drift: when the start view's surfels, inactive by then, come back into view, the
+    closure registers the frame against them; registrations that find them aligned make them
+    active again (fusion merges into them) without deforming anything. Every frame stays tracked,
+    and the closure record survives a state_dict round trip (checkpoint / resume)."""
+    from dataclasses import replace as dc_replace
+
+    import test_slam
+    from test_slam import room_frame
+
+    from surfels.config import SLAMConfig
+    from surfels.slam import SurfelSLAM
+
+    torch.set_num_threads(1)
+    poses = _pan(90)[:60]
+    cfg = SLAMConfig()
+    cfg.map.active_window = 8
+    cfg.loop_closure.enabled = True
+    cfg.loop_closure.local_every = 1
+    cfg.loop_closure.min_inactive_surfels = 500
+    cfg.loop_closure.min_inactive_coverage = 0.1
+    slam = SurfelSLAM(cfg, test_slam.INTR)
+    for i, T in enumerate(poses):
+        r = slam.step(dc_replace(room_frame(T, i), gt_pose=None))
+        assert r.tracking_ok
+    ev = slam.events
+    assert ev.closure_reactivations >= 1
+    # every accepted closure corrected the pose by less than the tracker's gate and its graph met
+    # its constraints within the acceptance bound
+    for c in ev.loop_closures:
+        assert c["correction_m"] < cfg.loop_closure.max_local_correction_m
+        assert c["constraint_error_m"] <= cfg.loop_closure.max_constraint_error_m
+    state = slam.state_dict()
+    fresh = SurfelSLAM(cfg, test_slam.INTR)
+    fresh.load_state_dict(state, slam.map)
+    assert fresh.events.closure_reactivations == ev.closure_reactivations
+    assert fresh.events.rejected_closures == ev.rejected_closures
+    assert fresh.events.loop_closures == ev.loop_closures
+
+
+def test_loop_closure_is_off_by_default():
+    from surfels.config import SLAMConfig
+
+    assert SLAMConfig().loop_closure.enabled is False
