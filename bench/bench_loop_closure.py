@@ -16,6 +16,21 @@ trajectory).
     PYTHONPATH=$PWD .venv/bin/python bench/bench_loop_closure.py --scene synthetic [--frames 200]
         [--active-window 40] [--drift-deg 0.15] [--drift-mm 1.0] [--threads 2]
     PYTHONPATH=$PWD .venv/bin/python bench/bench_loop_closure.py --scene tum [--data ../shared/data/tum_fr1_xyz_250]
+
+Measured (2-core shared CPU, loaded, torch threads 1; the issue's targets are NOT met):
+
+- ``--scene synthetic --frames 160 --width 160 --height 120 --noise 0 --active-window 25
+  --drift-deg 0.03 --drift-mm 0.3``: ATE 10.39 mm without and with loop closure (no closure
+  accepted; rejections: "little of the inactive view explained", "high icp residual", PnP
+  "implausible jump"); the back wall's 5 cm slab holds 122 surfels, 89 % more than 1 cm off the
+  plane, in both runs. Local closure 105 ms on 10 % of frames, global check 374 ms on 4 %; mean
+  frame 98 vs 76 ms. With the closure residual floors raised to 1.5 cm / 0.05, one global closure
+  is accepted and the ATE rises to 25.3 mm.
+- ``--scene tum --active-window 40``: ATE 14.50 mm without, 15.93 mm with loop closure (3 local
+  closures at frames 182, 214, 220, each moving the frame 2.5-9.4 mm away from the ground truth:
+  under the 1 cm "false" mark, but harmful); local closure 177 ms on 30 % of frames, global check
+  318 ms on 12 %. With the default active window (200) nothing goes inactive in 250 frames: 14.17
+  mm both ways, no closure.
 """
 
 from __future__ import annotations
