@@ -1,4 +1,4 @@
-"""SurfelSLAM: the per-frame loop of ElasticFusion without loop closure.
+"""SurfelSLAM: the per-frame loop of ElasticFusion (loop closure optional: ``config.loop_closure``).
 
 For each frame::
 
@@ -6,6 +6,7 @@ For each frame::
     model = render(active map, previous pose)             # hole-free prediction (splatted)
     pose, ok = track(depth, colour, model, initial guess) # frame-to-model ICP + RGB
     ok = ok and trusted(tracker evidence)                 # surfels.tracking_quality
+    if ok and loop closure is on: close loops             # surfels.loop_closure (inactive model, deformation graph)
     if ok: fuse(measurements, pose)                       # EF surfel fusion into the active map
     clean(map)                                            # unstable / free-space surfel removal
     if ok and the view is new: add a keyframe             # surfels.keyframes (ferns + ORB)
@@ -67,7 +68,8 @@ class FrameResult:
 
 
 class SurfelSLAM:
-    """Dense RGB-D surfel SLAM (ElasticFusion-style tracking and fusion, no loop closure).
+    """Dense RGB-D surfel SLAM (ElasticFusion-style tracking and fusion; local and global loop
+    closure when ``config.loop_closure.enabled``).
 
     config: :class:`surfels.config.SLAMConfig`. intrinsics: the camera of every frame.
     """
