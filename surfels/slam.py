@@ -1,4 +1,4 @@
-"""SurfelSLAM: the per-frame loop of ElasticFusion without loop closure.
+"""SurfelSLAM: the per-frame loop of ElasticFusion (loop closure optional: ``config.loop_closure``).
 
 For each frame::
 
@@ -6,6 +6,7 @@ For each frame::
     model = render(active map, previous pose)             # hole-free prediction (splatted)
     pose, ok = track(depth, colour, model, initial guess) # frame-to-model ICP + RGB
     ok = ok and trusted(tracker evidence)                 # surfels.tracking_quality
+    if ok and loop closure is on: close loops             # surfels.loop_closure (inactive model, deformation graph)
     if ok: fuse(measurements, pose)                       # EF surfel fusion into the active map
     clean(map)                                            # unstable / free-space surfel removal
     if ok and the view is new: add a keyframe             # surfels.keyframes (ferns + ORB)
@@ -67,7 +68,8 @@ class FrameResult:
 
 
 class SurfelSLAM:
-    """Dense RGB-D surfel SLAM (ElasticFusion-style tracking and fusion, no loop closure).
+    """Dense RGB-D surfel SLAM (ElasticFusion-style tracking and fusion; local and global loop
+    closure when ``config.loop_closure.enabled``).
 
     config: :class:`surfels.config.SLAMConfig`. intrinsics: the camera of every frame.
     """
@@ -89,6 +91,12 @@ class SurfelSLAM:
             from surfels.tracking import FrameToModelTracker
 
             self._tracker = FrameToModelTracker(intrinsics, config.tracking)
+        # Local and global loop closure (surfels.loop_closure), tried after each tracked frame.
+        self._closer = None
+        if config.pose_source == "tracking" and config.loop_closure.enabled:
+            from surfels.loop_closure import LoopCloser
+
+            self._closer = LoopCloser(config.loop_closure)
         # The tracker takes the frame fusion already downsampled when it tracks no finer than that
         # (saves its own 640x480 -> 320x240 step); otherwise it gets the full-resolution frame.
         self._track_level = 0
@@ -289,6 +297,8 @@ class SurfelSLAM:
                 if r_ok:
                     pose, ok, reason, render = r_pose, True, "", r_render
 
+        if ok and self._closer is not None and render is not None and "ms_relocalise" not in stats:
+            pose = self._closer.after_tracking(self, frame, depth_f, color_f, pose, now, dyn, stats)
         stats["fused"] = stats["new"] = stats["removed"] = 0
         self.dynamic_mask = dyn
         if self._initialised and not ok:
@@ -381,6 +391,27 @@ class SurfelSLAM:
             return pose, True, "", render
         return last.copy(), False, "lost", None
 
+    def _deform_history(self, graph) -> None:
+        """Move the pose history (each pose at its step's time), the motion model's poses and the
+        keyframes' poses with a loop closure's deformation graph (surfels.deformation_graph)."""
+        if not self._poses:
+            return
+        old = np.stack(self._poses)
+        new = graph.deform_poses(old, np.arange(len(old)))
+        moved = {o.tobytes(): n for o, n in zip(old, new)}
+        self._poses = [n.copy() for n in new]
+        # _good_poses and the keyframes hold copies of history poses: they move as those do.
+        self._good_poses = [moved.get(p.tobytes(), p).copy() for p in self._good_poses]
+        if self.keyframes is not None:
+            for kf in self.keyframes.keyframes:
+                kf.T_wc = moved.get(np.asarray(kf.T_wc, np.float64).tobytes(), kf.T_wc).copy()
+
+    def pop_deformations(self) -> list:
+        """The map deformations (:class:`surfels.loop_closure.MapDeformation`) applied by loop
+        closures since the last call, oldest first: holders of world-frame data attached to the
+        map (object anchors) apply them. Empty without loop closure."""
+        return [] if self._closer is None else self._closer.pop_deformations()
+
     # ------------------------------------------------------------------------------------------
 
     @property
@@ -435,6 +466,7 @@ class SurfelSLAM:
             "monitor": self._monitor.state_dict(),
             "keyframes": None if self.keyframes is None else self.keyframes.state_dict(),
             "motion_mask": None if self._masker is None else self._masker.state_dict(),
+            "loop_closure": self._closer.state_dict(self._monitor.events) if self._closer is not None else {},
         }
 
     def load_state_dict(self, state: dict, surfel_map: SurfelMap) -> None:
@@ -471,4 +503,6 @@ class SurfelSLAM:
         if surfel_map.device != self.device:
             surfel_map = surfel_map.to(self.device)
         surfel_map.generation = int(state.get("map_generation", 0))
+        if self._closer is not None:
+            self._closer.load_state_dict(state.get("loop_closure", {}), self._monitor.events)
         self.map = surfel_map
