@@ -33,6 +33,8 @@ def draw(rgb: np.ndarray, objects: list[dict], T_wc: np.ndarray, K) -> np.ndarra
     img = rgb.copy()
     R, t = T_wc[:3, :3], T_wc[:3, 3]
     for o in objects:
+        if "aabb_min" not in o:  # a dynamic (moving) object: a path, no fixed box
+            continue
         lo, hi = np.array(o["aabb_min"]), np.array(o["aabb_max"])
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         pc = (corners - t) @ R

@@ -19,15 +19,21 @@ from objectfusion.run_folder.read import RunFolderError
 
 def _cmd_synth(args: argparse.Namespace) -> int:
     from objectfusion.synthetic import PRESETS, SyntheticSequence, write_sequence
+    from objectfusion.synthetic_eval import EVAL_SCENES, EVAL_SEEDS, EvalSequence
 
-    if args.scene not in PRESETS:
-        raise SystemExit(f"objectfusion synth: unknown scene {args.scene!r}; known: {', '.join(sorted(PRESETS))}")
-    kwargs = {"preset": args.scene, "seed": args.seed, "noise": not args.no_noise}
+    evaluation = {f"eval-{k}": k for k in EVAL_SCENES}  # the evaluation-only generator's scenes
+    if args.scene not in PRESETS and args.scene not in evaluation:
+        raise SystemExit(f"objectfusion synth: unknown scene {args.scene!r}; known: {', '.join(sorted(PRESETS) + sorted(evaluation))}")
+    seed = args.seed if args.seed is not None else (EVAL_SEEDS.start if args.scene in evaluation else 0)
+    kwargs = {"seed": seed, "noise": not args.no_noise}
     if args.frames is not None:
         kwargs["frames"] = args.frames
-    seq = SyntheticSequence(**kwargs)
+    try:
+        seq = EvalSequence(evaluation[args.scene], **kwargs) if args.scene in evaluation else SyntheticSequence(args.scene, **kwargs)
+    except ValueError as e:
+        raise SystemExit(f"objectfusion synth: {e}") from None
     write_sequence(seq, Path(args.out), progress=not args.quiet)
-    print(f"wrote {len(seq)} frames of scene {args.scene!r} (seed {args.seed}) to {args.out}")
+    print(f"wrote {len(seq)} frames of scene {args.scene!r} (seed {seed}) to {args.out}")
     return 0
 
 
@@ -197,9 +203,10 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Render a procedural indoor scene with ground-truth poses, masks and boxes, "
                                    "written in the TUM layout plus label folders.")
     p.add_argument("out", help="output folder")
-    p.add_argument("--scene", default="multi", help="preset: single, multi (default), occlusion, moving, walking")
+    p.add_argument("--scene", default="multi", help="preset: single, multi (default), occlusion, moving, walking; or a scene "
+                                                   "of the evaluation-only generator: eval-orbit, eval-walkby")
     p.add_argument("--frames", type=int, default=None, help="number of frames (default: the preset's)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default 0; eval-* scenes take seeds 9000-9999, default 9000)")
     p.add_argument("--no-noise", action="store_true", help="write exact depth (no sensor noise model)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_synth)

@@ -47,3 +47,15 @@ def test_cell_noise_tiles_without_a_seam():
     inside = np.abs(np.diff(t, axis=1)).max()
     across = np.abs(t[:, 0] - t[:, -1]).max()
     assert across <= inside + 1e-6
+
+
+def test_synth_command_writes_an_evaluation_scene(tmp_path):
+    from objectfusion.cli import main
+    from objectfusion.synthetic import GroundTruthLabels
+
+    out = tmp_path / "eval"
+    assert main(["synth", str(out), "--scene", "eval-walkby", "--frames", "3", "-q"]) == 0
+    gt = GroundTruthLabels(out)
+    assert len(gt.boxes(0)) > 0 and gt.class_mask(2).shape == (480, 640)
+    with pytest.raises(SystemExit, match="9000..9999"):
+        main(["synth", str(tmp_path / "x"), "--scene", "eval-orbit", "--seed", "5", "-q"])

@@ -114,6 +114,12 @@ class TargetMapConfig:
     # Unitless, (0, 1]; > 1 disables.
     fragment_min_contained: float = 0.8
     fragment_max_surfel_ratio: float = 0.2
+    # Two compatible targets whose 3D boxes overlap partly (neither mostly inside the other) are
+    # also merged when, along every axis, their union is at most (1 + this) times the longer of
+    # the two: pieces of one object (TUM sample: a chair's back and seat, a monitor's top edge
+    # labelled by a box that slid up), see objectfusion/targets/pieces.py. Two objects of a kind
+    # side by side double the union along the axis between them. Unitless; < 0 disables.
+    piece_max_growth: float = 0.25
     # objects.json lists a target only when at least this many surfels carry it: one or two
     # labelled surfels are a labelling accident, not an object. Count.
     min_object_surfels: int = 20

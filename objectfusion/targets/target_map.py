@@ -72,6 +72,7 @@ from objectfusion.targets.classes import (
 )
 from objectfusion.targets.config import TargetMapConfig
 from objectfusion.targets.mix import mix, punish
+from objectfusion.targets.pieces import overlapping_pieces
 from objectfusion.targets.prediction import (
     BoxAnchors,
     anchor_boxes,
@@ -497,9 +498,10 @@ class GlobalTargetMap:
         small_in = inter / np.minimum(vol[:, None], vol[None])
         ratio = np.minimum(n[:, None], n[None]) / np.maximum(n[:, None], n[None])
         fragment = (small_in >= cfg.fragment_min_contained) & (ratio <= cfg.fragment_max_surfel_ratio)
-        ok = ((overlap >= cfg.merge_min_iou) | fragment) & self.groups.matrix([t.class_name for t in ts], [t.class_name for t in ts])
+        pieces = overlapping_pieces(lo, hi, inter, small_in, cfg.piece_max_growth, cfg.fragment_min_contained)
+        ok = ((overlap >= cfg.merge_min_iou) | fragment | pieces) & self.groups.matrix([t.class_name for t in ts], [t.class_name for t in ts])
         ok &= np.triu(np.ones_like(ok), 1).astype(bool)
-        overlap = np.maximum(overlap, np.where(fragment, small_in, 0.0))
+        overlap = np.maximum(overlap, np.where(fragment | pieces, small_in, 0.0))
         merged: dict[int, int] = {}
         pi, pj = np.nonzero(ok)
         by_overlap = np.argsort(-overlap[pi, pj], kind="stable")
