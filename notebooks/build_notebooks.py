@@ -207,6 +207,18 @@ objects = json.loads((work / "run" / "objects.json").read_text())["objects"]
 """),
 ]
 
+# shown as a picture: the whole 250-frame run takes minutes, more than this notebook's run
+TUM_OBJECTS_NOTE = """
+## The objects of the whole sample, checked by reprojection
+
+The 3D boxes of `objects.json` of a full 250-frame run (`objectfusion run ../shared/data/tum_fr1_xyz_250
+--out DIR`) drawn with the run's trajectory into frames 0, 80, 160 and 240
+(`bench/reproject_objects.py`; the README's *Objects on real recordings* says which desk objects
+are found and which are not):
+
+![TUM objects reprojected](../docs/tum_objects.jpg)
+"""
+
 REAL_DATA = [
     md("""
 # 03 — Real data: the TUM fr1/xyz sample with NanoDet
@@ -266,6 +278,7 @@ ax[1].imshow(seg); ax[1].set_title("labelled map reprojected"); ax[1].axis("off"
 plt.show()
 [(o["id"], o["class_name"], o["n_surfels"]) for o in json.loads((work / "run" / "objects.json").read_text())["objects"]]
 """),
+    md(TUM_OBJECTS_NOTE),
 ]
 
 
