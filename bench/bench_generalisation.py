@@ -72,7 +72,7 @@ def main() -> None:
                       "ate_rmse_m": m.get("ate_rmse_m"), "seconds": time.perf_counter() - t0}
         r = rows[spec]
         print(f"{spec:20s} raw P {r['raw']['precision']:.3f} F {r['raw']['f']:.3f} | fused P {r['fused']['precision']:.3f} "
-              f"F {r['fused']['f']:.3f} | mIoU {r['mean_iou']:.3f} | ATE {1000 * (r['ate_rmse_m'] or float('nan')):.0f} mm | "
+              f"F {r['fused']['f']:.3f} | mIoU {r['mean_iou']:.3f} | ATE {1000 * (r['ate_rmse_m'] or float('nan')):.1f} mm | "
               + " ".join(f"{k} {v:.2f}" for k, v in sorted(iou.items())), flush=True)
     evals = [r for s, r in rows.items() if s.startswith("eval:")]
     if evals:
