@@ -504,7 +504,7 @@ detection:
     # random false-positive box side length range, as a fraction of the image's shorter side
     fp_max_size: 0.4
 
-# TargetMapConfig(iou_threshold: 'float' = 0.5, centre_match_min_iou: 'float' = 0.2, centre_match_max_px: 'float' = 48.0, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 2, max_unconfirmed_frames: 'int' = 2, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8, association: "Literal['exact', 'confusion_sets', 'any']" = 'confusion_sets', confusion_sets: 'list[list[str]]' = <factory>, class_fusion: "Literal['histogram', 'bayes']" = 'histogram', confirmation: "Literal['score', 'visibility']" = 'visibility', seen_window: 'int' = 50, min_seen_rate: 'float' = 0.25, remove_seen_rate: 'float' = 0.1, min_views_to_remove: 'int' = 6, min_rendered_fraction: 'float' = 0.2, merge_min_iou: 'float' = 0.4, fragment_min_contained: 'float' = 0.8, fragment_max_surfel_ratio: 'float' = 0.2, piece_max_growth: 'float' = 0.25, min_object_surfels: 'int' = 20)
+# TargetMapConfig(iou_threshold: 'float' = 0.5, centre_match_min_iou: 'float' = 0.2, centre_match_max_px: 'float' = 48.0, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 2, max_unconfirmed_frames: 'int' = 2, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8, association: "Literal['exact', 'confusion_sets', 'any']" = 'confusion_sets', confusion_sets: 'list[list[str]]' = <factory>, class_fusion: "Literal['histogram', 'bayes']" = 'histogram', confirmation: "Literal['score', 'visibility']" = 'visibility', seen_window: 'int' = 50, min_seen_rate: 'float' = 0.25, remove_seen_rate: 'float' = 0.1, min_views_to_remove: 'int' = 6, min_rendered_fraction: 'float' = 0.2, merge_min_iou: 'float' = 0.4, fragment_min_contained: 'float' = 0.8, fragment_max_surfel_ratio: 'float' = 0.2, piece_max_growth: 'float' = -1.0, min_object_surfels: 'int' = 20)
 targets:
   # IoU (eq. 7) a same-label pair must exceed to be rewarded in MIX. The paper gives none; chosen
   # by the sweep in bench/bench_targets.py on the four synthetic presets.
@@ -621,8 +621,11 @@ targets:
   # also merged when, along every axis, their union is at most (1 + this) times the longer of the
   # two: pieces of one object (TUM sample: a chair's back and seat, a monitor's top edge labelled
   # by a box that slid up), see objectfusion/targets/pieces.py. Two objects of a kind side by side
-  # double the union along the axis between them. Unitless; < 0 disables.
-  piece_max_growth: 0.25
+  # double the union along the axis between them. Unitless; < 0 disables. Off by default: with
+  # 0.25 the TUM chair is one target instead of three, but on synthetic scenes the merged targets
+  # cost fused F (bench/bench_generalisation.py: project multi seed 0 0.966 -> 0.946, potted plant
+  # IoU 0.63 -> 0.51; evaluation walkby 9001 0.819 -> 0.754).
+  piece_max_growth: -1.0
   # objects.json lists a target only when at least this many surfels carry it: one or two labelled
   # surfels are a labelling accident, not an object. Count.
   min_object_surfels: 20

@@ -157,16 +157,16 @@ def test_pieces_of_one_object_merge_two_of_a_kind_side_by_side_do_not():
     but their union (0.45 x 0.6 x 0.73) grows the longer side by at most 7% per axis: one chair.
     Two chairs 0.45 m apart (each 0.5 m wide, boxes overlapping by 5 cm): the union is 0.95 m
     wide, 1.9 times one chair: two chairs."""
-    m = two_targets("chair", 56, "chair", 56)
+    m = two_targets("chair", 56, "chair", 56, piece_max_growth=0.25)
     m.set_geometry(1, [-1.24, -0.77, 2.575], [0.12, 0.6, 0.73], 300)  # x -1.30..-1.18
     m.set_geometry(2, [-1.06, -0.65, 2.465], [0.42, 0.26, 0.39], 530)  # x -1.27..-0.85
     assert m.merge_overlapping() == {2: 1}
-    m = two_targets("chair", 56, "chair", 56)
+    m = two_targets("chair", 56, "chair", 56, piece_max_growth=0.25)
     m.set_geometry(1, [0.0, 0.0, 2.0], [0.5, 0.5, 0.9], 900)
     m.set_geometry(2, [0.45, 0.0, 2.0], [0.5, 0.5, 0.9], 900)
     assert m.merge_overlapping() == {}
-    # the same pieces with the rule off
-    m = two_targets("chair", 56, "chair", 56, piece_max_growth=-1.0)
+    # the same pieces with the rule off (the default)
+    m = two_targets("chair", 56, "chair", 56)
     m.set_geometry(1, [-1.24, -0.77, 2.575], [0.12, 0.6, 0.73], 300)
     m.set_geometry(2, [-1.06, -0.65, 2.465], [0.42, 0.26, 0.39], 530)
     assert m.merge_overlapping() == {}

@@ -119,7 +119,10 @@ class TargetMapConfig:
     # the two: pieces of one object (TUM sample: a chair's back and seat, a monitor's top edge
     # labelled by a box that slid up), see objectfusion/targets/pieces.py. Two objects of a kind
     # side by side double the union along the axis between them. Unitless; < 0 disables.
-    piece_max_growth: float = 0.25
+    # Off by default: with 0.25 the TUM chair is one target instead of three, but on synthetic
+    # scenes the merged targets cost fused F (bench/bench_generalisation.py: project multi seed 0
+    # 0.966 -> 0.946, potted plant IoU 0.63 -> 0.51; evaluation walkby 9001 0.819 -> 0.754).
+    piece_max_growth: float = -1.0
     # objects.json lists a target only when at least this many surfels carry it: one or two
     # labelled surfels are a labelling accident, not an object. Count.
     min_object_surfels: int = 20
