@@ -40,6 +40,7 @@ from objectfusion.labelling.segmentation import segment_render
 from objectfusion.keyframe_selection import FrameSelector
 from objectfusion.semantic_worker import SemanticJob, SemanticResult, SemanticWorker
 from objectfusion.targets.boxes import Box
+from objectfusion.targets.listing import min_listed_surfels
 from objectfusion.targets.target_map import (GlobalTargetMap, box_from_state, box_state, load_target_map_state,
                                              target_map_state)
 
@@ -200,7 +201,8 @@ class ObjectFusionPipeline:
                              scale_boxes(static_boxes, K_map.width / self.intrinsics.width))
         # Targets take their 3D extent from all their labelled surfels, not just this view's.
         alive = {t.id for t in self.targets.targets}
-        for g in map_target_geometries(state, positions, self.config.segmentation.min_probability):
+        for g in map_target_geometries(state, positions, self.config.segmentation.min_probability,
+                                       component_voxel=self._component_voxel()):
             if g.target_id in alive:
                 # the trimmed box: stray surfels would swell the projected box and the merge test
                 self.targets.set_geometry(g.target_id, 0.5 * (g.core_min + g.core_max), g.core_max - g.core_min, g.n_surfels)
@@ -228,6 +230,18 @@ class ObjectFusionPipeline:
 
     # ------------------------------------------------------------------------------------------
 
+    def _component_voxel(self) -> float | None:
+        """Voxel size (metres) of the connected-piece rule for target geometry; None when off."""
+        v = float(self.config.targets.geometry_component_voxel)
+        return v if v > 0 else None
+
+    def _min_listed_surfels(self, target) -> int:
+        """Surfels ``target`` needs to be listed in objects.json (small boxes need fewer)."""
+        cfg = self.config.targets
+        return min_listed_surfels(target.box.width, target.box.height,
+                                  self.slam.fuse_intrinsics.width / self.intrinsics.width,
+                                  cfg.min_object_surfels, cfg.min_object_fill, cfg.min_object_surfels_floor)
+
     def objects(self) -> list[dict]:
         """Per labelled object that is still a target: id, class (the mode of the target's fused
         class distribution), the distribution, score, seen rate, surfel count and 3D boxes (from
@@ -236,12 +250,13 @@ class ObjectFusionPipeline:
             return []
         surfel_map = self.slam.map
         geos = map_target_geometries(label_state(surfel_map), surfel_positions(surfel_map),
-                                     self.config.segmentation.min_probability)
+                                     self.config.segmentation.min_probability,
+                                     component_voxel=self._component_voxel())
         targets = {t.id: t for t in self.targets.targets}
         out = []
         for g in geos:
             t = targets.get(int(g.target_id))
-            if t is None or g.n_surfels < self.config.targets.min_object_surfels:
+            if t is None or g.n_surfels < self._min_listed_surfels(t):
                 continue
             cid = t.class_id if t.class_id >= 0 else g.class_id
             out.append({

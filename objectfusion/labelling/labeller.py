@@ -32,6 +32,7 @@ from objectfusion.labelling.config import LabellingConfig
 from objectfusion.labelling.label_fusion import BACKGROUND, NUM_CLASSES, LabelState, fuse_observations
 from objectfusion.labelling.frame_selection import FrameSelection, exclusive_samples, nested_boxes, other_box_mask, select_frame_surfels
 from objectfusion.labelling.plane_ransac import PlaneFit, fit_plane_border_seeded
+from objectfusion.labelling.target_components import main_component_mask
 
 
 @dataclass(frozen=True)
@@ -360,11 +361,14 @@ def target_geometries(positions, target_of, class_of: dict[int, int] | None = No
 
 
 def map_target_geometries(state: LabelState, positions, min_probability: float = 0.5,
-                          trim: float = 0.05) -> list[TargetGeometry]:
+                          trim: float = 0.05, component_voxel: float | None = None) -> list[TargetGeometry]:
     """Geometry of every target over the whole map: surfels whose instance is set and whose most
     probable label is a class with probability >= ``min_probability``. O(N) over the map (numpy):
     call it when the targets need refreshing, not necessarily every frame. The class of a target
-    is the most common label among its surfels (ties: the lower class id)."""
+    is the most common label among its surfels (ties: the lower class id). component_voxel: when
+    set (metres), only each target's largest connected piece of surfels counts (see
+    :mod:`objectfusion.labelling.target_components`): stray surfels far from the object do not
+    swell its box."""
     label = _np(state.top)[:, 0].astype(np.int64)  # cached most probable label (255 = none)
     prob = _np(state.top_p)[:, 0]
     inst = _np(state.instance)[:, 0]
@@ -372,6 +376,11 @@ def map_target_geometries(state: LabelState, positions, min_probability: float =
     if not ok.any():
         return []
     tid = np.where(ok, inst, 0)
+    if component_voxel is not None:
+        ok &= main_component_mask(_np(positions), tid, component_voxel)
+        if not ok.any():
+            return []
+        tid = np.where(ok, inst, 0)
     geo = target_geometries(_np(positions), tid, trim=trim)
     t_ok, l_ok = tid[ok].astype(np.int64), label[ok]
     tids = np.array([g.target_id for g in geo], dtype=np.int64)

@@ -123,6 +123,21 @@ class TargetMapConfig:
     # scenes the merged targets cost fused F (bench/bench_generalisation.py: project multi seed 0
     # 0.966 -> 0.946, potted plant IoU 0.63 -> 0.51; evaluation walkby 9001 0.819 -> 0.754).
     piece_max_growth: float = -1.0
+    # A target's 3D box (association, merge, objects.json) comes from the largest connected piece
+    # of its labelled surfels: voxels of this size in metres, touching voxels (26-neighbourhood)
+    # connected, so gaps under about one voxel are bridged (objectfusion/labelling/
+    # target_components.py). Stray surfels far away (a box that slid onto the wall behind) no
+    # longer swell the box: TUM sample, a chair box 3.6 m wide. 5 cm: about the largest gap inside
+    # one object (a monitor's screen and stand) at the map's surfel spacing. <= 0 disables.
+    geometry_component_voxel: float = 0.05
     # objects.json lists a target only when at least this many surfels carry it: one or two
     # labelled surfels are a labelling accident, not an object. Count.
     min_object_surfels: int = 20
+    # ... unless the target's last 2D box is small: then it needs this fraction of the box's area
+    # in pixels at the fusion resolution (at most one surfel per map pixel per view), but at least
+    # ``min_object_surfels_floor`` (objectfusion/targets/listing.py). A mouse box of 11 x 22 px at
+    # 640 x 480 covers ~60 map pixels at 320 x 240; its labelled part is under 20 surfels.
+    # Unitless fraction; <= 0: every target needs ``min_object_surfels``.
+    min_object_fill: float = 0.25
+    # The fewest surfels any listed target has, however small its box. Count.
+    min_object_surfels_floor: int = 5
