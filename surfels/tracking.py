@@ -75,6 +75,19 @@ class TrackingConfig:
     finest_level: int = 0
     # Use the photometric (RGB) term in addition to point-to-plane ICP.
     use_rgb: bool = True
+    # Weigh each ICP residual by the inverse variance of its live depth under the Kinect axial
+    # noise model sigma(z) = icp_noise_a + icp_noise_b * (z - icp_noise_z0)^2 (Nguyen, Izadi and
+    # Lovell 2012; Khoshelham and Elberink 2012 find the same quadratic growth): a point at 3 m is
+    # about 10x noisier than one at 1 m, so near surfaces constrain the pose more. The robust
+    # (MAD) scale and the Huber test then act on the whitened residuals. Off = every inlier weighs
+    # the same (ElasticFusion).
+    icp_depth_noise_weighting: bool = False
+    # Constant part of the axial noise model above (metres; Nguyen et al. 2012: 0.0012).
+    icp_noise_a: float = 0.0012
+    # Quadratic coefficient of the axial noise model (1/m; Nguyen et al. 2012: 0.0019).
+    icp_noise_b: float = 0.0019
+    # Depth of the smallest axial noise (metres; Nguyen et al. 2012: 0.4).
+    icp_noise_z0: float = 0.4
     # Weight of the (noise-normalised) ICP term relative to the RGB term (ElasticFusion: 10).
     icp_weight: float = 10.0
     # Maximum distance (metres) between an associated live and model point.
@@ -92,6 +105,20 @@ class TrackingConfig:
     # Live depths outside [depth_min_m, depth_max_m] (metres) are ignored.
     depth_min_m: float = 0.1
     depth_max_m: float = 4.0
+    # Before ICP + RGB, estimate the rotation alone photometrically on the coarsest level
+    # (surfels.rotation_prealign, as ElasticFusion's implementation does): fast rotation moves the
+    # image farther than projective ICP association reaches from the constant-velocity guess,
+    # while a pure rotation is found from intensity on every pixel, whatever its depth. Applied
+    # only when it lowers the photometric error, so slow motion keeps its initial guess.
+    rotation_prealign: bool = False
+    # Gauss-Newton iterations of the pre-alignment (3 parameters; it stops earlier once a step
+    # turns the camera by less than 1e-4 rad).
+    prealign_iterations: int = 10
+    # Pyramid levels below the coarsest tracked one that the pre-alignment starts on (each halves
+    # the image and blurs it: a photometric solve converges from about a quarter of the shortest
+    # wavelength left, so coarser levels reach farther). 2: from 160x120 down to 40x30 for
+    # 640x480 frames.
+    prealign_extra_levels: int = 2
     # Initial pose for the next frame: "constant_velocity" (repeat the last motion) or "identity" (last pose).
     init: Literal["constant_velocity", "identity"] = "constant_velocity"
     # A frame with fewer valid depth pixels than this (at full resolution) fails with "no depth".
@@ -252,6 +279,10 @@ class _LiveLevel:
     normal: torch.Tensor  # 3 x N unit
     intensity: torch.Tensor | None  # N float [0, 1] (None without the RGB term)
     n_depth: int  # valid depth pixels at this level
+    image: torch.Tensor | None = None  # HxW intensity of every pixel at this level (None without RGB)
+    # N: sigma(1 m) / sigma(z) per point, the ICP residual's whitening factor relative to a point
+    # 1 m away under the depth noise model (None without TrackingConfig.icp_depth_noise_weighting).
+    icp_whiten: torch.Tensor | None = None
 
 
 @dataclass
@@ -319,6 +350,7 @@ class FrameToModelTracker:
         if self.config.num_threads > 0:
             torch.set_num_threads(self.config.num_threads)
         self._live_intrinsics = level_intrinsics(intrinsics, self.config.pyramid_levels)
+        self._rays: dict = {}  # (level, device) -> pixel rays of the pre-alignment (a cache)
 
     # ---------------------------------------------------------------- pyramids
 
@@ -339,15 +371,37 @@ class FrameToModelTracker:
             vert = vertex_planes(d, self._live_intrinsics[lvl])
             nrm, keep = normal_planes(vert, dvalid)  # keep implies valid depth here and at the 4 neighbours
             idx = keep.reshape(-1).nonzero().squeeze(1)
+            vsel = vert.reshape(3, -1).index_select(1, idx)
             levels.append(
                 _LiveLevel(
-                    vertex=vert.reshape(3, -1).index_select(1, idx),
+                    vertex=vsel,
                     normal=nrm.reshape(3, -1).index_select(1, idx),
                     intensity=None if img is None else img.reshape(-1).index_select(0, idx),
                     n_depth=int(dvalid.sum()),
+                    image=img,
+                    icp_whiten=self._icp_whiten(vsel[2]) if cfg.icp_depth_noise_weighting else None,
                 )
             )
         return levels
+
+    def _prealign(self, live: _LiveLevel, mdl: _ModelLevel, T_rc: np.ndarray, lvl: int):
+        """Rotation pre-alignment (surfels.rotation_prealign) of the live image at level ``lvl``."""
+        from surfels.rotation_prealign import prealign_coarse_to_fine
+
+        cfg = self.config
+        return prealign_coarse_to_fine(live.image, self._live_intrinsics[lvl], mdl.photo, mdl.intrinsics, T_rc[:3, :3],
+                                       extra_levels=cfg.prealign_extra_levels, iterations=cfg.prealign_iterations,
+                                       rays_cache=self._rays, huber_k=cfg.huber_k, sigma_floor=cfg.rgb_sigma_floor,
+                                       max_residual=cfg.rgb_max_residual)
+
+    def _icp_whiten(self, z: torch.Tensor) -> torch.Tensor:
+        """sigma(1 m) / sigma(z) for camera-frame depths z (metres) under the axial noise model
+        of TrackingConfig.icp_depth_noise_weighting: relative to a point 1 m away, so the ICP
+        residual scale (and its floor, icp_sigma_floor_m) keeps its meaning in metres at 1 m."""
+        cfg = self.config
+        ref = cfg.icp_noise_a + cfg.icp_noise_b * (1.0 - cfg.icp_noise_z0) ** 2
+        sig = (z - cfg.icp_noise_z0).square_().mul_(cfg.icp_noise_b).add_(cfg.icp_noise_a)
+        return sig.reciprocal_().mul_(ref)
 
     def model_level(self, model: MapRender) -> int:
         """The pyramid level whose resolution ``model`` was rendered at (0 = the live frames').
@@ -454,10 +508,18 @@ class FrameToModelTracker:
         if n_in < 6:
             return None, None, stats
 
-        sig_icp = _robust_sigma(r_icp, inlier, cfg.icp_sigma_floor_m)
         stats["icp_sq_sum"] = torch.dot(r_icp * inlier, r_icp)
-        # Rejected pairs keep their (finite) Jacobian rows: a weight of 0 removes them.
-        w_icp = _huber_weights_(r_icp.abs(), sig_icp, cfg.huber_k, cfg.icp_weight / sig_icp**2, inlier)
+        if live.icp_whiten is None:
+            sig_icp = _robust_sigma(r_icp, inlier, cfg.icp_sigma_floor_m)
+            # Rejected pairs keep their (finite) Jacobian rows: a weight of 0 removes them.
+            w_icp = _huber_weights_(r_icp.abs(), sig_icp, cfg.huber_k, cfg.icp_weight / sig_icp**2, inlier)
+        else:
+            # Whitened residuals r * whiten: scale and Huber test on those, and the weight of the
+            # unwhitened row carries whiten^2 (the relative inverse variance).
+            r_white = r_icp * live.icp_whiten
+            sig_icp = _robust_sigma(r_white, inlier, cfg.icp_sigma_floor_m)
+            w_icp = _huber_weights_(r_white.abs_(), sig_icp, cfg.huber_k, cfg.icp_weight / sig_icp**2, inlier)
+            w_icp.mul_(live.icp_whiten).mul_(live.icp_whiten)
         M[:3] = n
         _fill_cross_(M[3:6], p, n)
         A77 = _weighted_gram(M, w_icp)
@@ -545,6 +607,11 @@ class FrameToModelTracker:
 
         T_rw = _rigid_inverse(np.asarray(model.T_wc, dtype=np.float64))
         T_rc = T_rw @ T_init
+        prealign = None
+        coarse = cfg.pyramid_levels - 1
+        if cfg.rotation_prealign and cfg.use_rgb and mdl[coarse] is not None and mdl[coarse].photo is not None:
+            prealign = self._prealign(live[coarse], mdl[coarse], T_rc, coarse)
+            T_rc[:3, :3] = prealign.R_rc
         iterations = 0
         H = None
         last = {}
@@ -581,6 +648,9 @@ class FrameToModelTracker:
             "translation_jump_m": float(np.linalg.norm(delta[:3, 3])),
             "rotation_jump_deg": rotation_angle_deg(delta[:3, :3]),
         }
+        if prealign is not None:
+            stats["prealign_applied"] = prealign.applied
+            stats["prealign_iterations"] = prealign.iterations
         if stats["inliers"] < cfg.min_inliers or stats["inlier_ratio"] < cfg.min_inlier_ratio:
             return fail("too few inliers", stats, T_wc)
         if not stats["condition_number"] <= cfg.max_condition_number:
