@@ -171,6 +171,19 @@ slam:
     finest_level: 0
     # Use the photometric (RGB) term in addition to point-to-plane ICP.
     use_rgb: true
+    # Weigh each ICP residual by the inverse variance of its live depth under the Kinect axial
+    # noise model sigma(z) = icp_noise_a + icp_noise_b * (z - icp_noise_z0)^2 (Nguyen, Izadi and
+    # Lovell 2012; Khoshelham and Elberink 2012 find the same quadratic growth): a point at 3 m is
+    # about 10x noisier than one at 1 m, so near surfaces constrain the pose more. The robust
+    # (MAD) scale and the Huber test then act on the whitened residuals. Off = every inlier weighs
+    # the same (ElasticFusion).
+    icp_depth_noise_weighting: false
+    # Constant part of the axial noise model above (metres; Nguyen et al. 2012: 0.0012).
+    icp_noise_a: 0.0012
+    # Quadratic coefficient of the axial noise model (1/m; Nguyen et al. 2012: 0.0019).
+    icp_noise_b: 0.0019
+    # Depth of the smallest axial noise (metres; Nguyen et al. 2012: 0.4).
+    icp_noise_z0: 0.4
     # Weight of the (noise-normalised) ICP term relative to the RGB term (ElasticFusion: 10).
     icp_weight: 10.0
     # Maximum distance (metres) between an associated live and model point.
@@ -190,6 +203,26 @@ slam:
     depth_min_m: 0.1
     # Live depths outside [depth_min_m, depth_max_m] (metres) are ignored.
     depth_max_m: 4.0
+    # Compute the live normals from a bilateral-filtered copy of the depth (cv2.bilateralFilter,
+    # window 5 px, range sigma 3 cm, space sigma 4.5 px as surfels.config.FusionConfig), the
+    # vertices from the raw depth, as ElasticFusion does for its measurements: point-to-plane
+    # residuals and the normal-angle test read the normals, whose noise grows as depth noise /
+    # pixel spacing. Off = normals from the raw depth. CPU only (the filter is OpenCV's).
+    live_normals_bilateral: false
+    # Before ICP + RGB, estimate the rotation alone photometrically on the coarsest level
+    # (surfels.rotation_prealign, as ElasticFusion's implementation does): fast rotation moves the
+    # image farther than projective ICP association reaches from the constant-velocity guess,
+    # while a pure rotation is found from intensity on every pixel, whatever its depth. Applied
+    # only when it lowers the photometric error, so slow motion keeps its initial guess.
+    rotation_prealign: false
+    # Gauss-Newton iterations of the pre-alignment (3 parameters; it stops earlier once a step
+    # turns the camera by less than 1e-4 rad).
+    prealign_iterations: 10
+    # Pyramid levels below the coarsest tracked one that the pre-alignment starts on (each halves
+    # the image and blurs it: a photometric solve converges from about a quarter of the shortest
+    # wavelength left, so coarser levels reach farther). 2: from 160x120 down to 40x30 for 640x480
+    # frames.
+    prealign_extra_levels: 2
     # Initial pose for the next frame: "constant_velocity" (repeat the last motion) or "identity"
     # (last pose).
     init: constant_velocity

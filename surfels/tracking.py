@@ -105,6 +105,12 @@ class TrackingConfig:
     # Live depths outside [depth_min_m, depth_max_m] (metres) are ignored.
     depth_min_m: float = 0.1
     depth_max_m: float = 4.0
+    # Compute the live normals from a bilateral-filtered copy of the depth (cv2.bilateralFilter,
+    # window 5 px, range sigma 3 cm, space sigma 4.5 px as surfels.config.FusionConfig), the
+    # vertices from the raw depth, as ElasticFusion does for its measurements: point-to-plane
+    # residuals and the normal-angle test read the normals, whose noise grows as depth noise /
+    # pixel spacing. Off = normals from the raw depth. CPU only (the filter is OpenCV's).
+    live_normals_bilateral: bool = False
     # Before ICP + RGB, estimate the rotation alone photometrically on the coarsest level
     # (surfels.rotation_prealign, as ElasticFusion's implementation does): fast rotation moves the
     # image farther than projective ICP association reaches from the constant-velocity guess,
@@ -369,7 +375,13 @@ class FrameToModelTracker:
                 continue
             dvalid = d > 0
             vert = vertex_planes(d, self._live_intrinsics[lvl])
-            nrm, keep = normal_planes(vert, dvalid)  # keep implies valid depth here and at the 4 neighbours
+            if cfg.live_normals_bilateral and d.device.type == "cpu":
+                from surfels.preprocess import bilateral_filter_depth
+
+                d_s = torch.from_numpy(bilateral_filter_depth(d.numpy(), 5, 0.03, 4.5))
+                nrm, keep = normal_planes(vertex_planes(d_s, self._live_intrinsics[lvl]), dvalid)
+            else:
+                nrm, keep = normal_planes(vert, dvalid)  # keep implies valid depth here and at the 4 neighbours
             idx = keep.reshape(-1).nonzero().squeeze(1)
             vsel = vert.reshape(3, -1).index_select(1, idx)
             levels.append(
