@@ -79,7 +79,8 @@ def _sample(photo: torch.Tensor, K: Intrinsics, q: torch.Tensor):
 
 def prealign_rotation(live_image: torch.Tensor, rays: torch.Tensor, photo: torch.Tensor, model_K: Intrinsics,
                       R_init: np.ndarray, iterations: int = 10, huber_k: float = 1.345, sigma_floor: float = 0.004,
-                      max_residual: float = 0.3, min_pixels: int = 200, eps_rad: float = 1.0e-4) -> PrealignResult:
+                      max_residual: float = 0.3, min_pixels: int = 200, eps_rad: float = 1.0e-4,
+                      accept: bool = True) -> PrealignResult:
     """Rotation ``R_rc`` that aligns the live intensity to the model's, starting from ``R_init``.
 
     live_image: H x W float32 live intensity in [0, 1] at the level of ``rays`` (3 x H*W, from
@@ -87,7 +88,9 @@ def prealign_rotation(live_image: torch.Tensor, rays: torch.Tensor, photo: torch
     (intensity, fx dI/du, fy dI/dv, gradient validity; the tracker's ``_ModelLevel.photo``) with
     intrinsics ``model_K``. R_init: 3x3 initial rotation of the live camera in the render frame.
     Residuals above ``max_residual`` are outliers; fewer than ``min_pixels`` valid pixels stop the
-    solve (the input is returned, not applied).
+    solve (the input is returned, not applied). accept=False skips the final accept test (the
+    estimate is returned as applied, its RMSEs NaN): for the coarse levels of
+    :func:`prealign_coarse_to_fine`, whose result is tested once at the end.
     """
     R0 = np.asarray(R_init, dtype=np.float64)
     R = R0.copy()
@@ -124,6 +127,8 @@ def prealign_rotation(live_image: torch.Tensor, rays: torch.Tensor, photo: torch
             break
     if first_valid is None or n_iter == 0:
         return PrealignResult(R0, False, float("nan"), float("nan"), n_iter)
+    if not accept:
+        return PrealignResult(R, True, float("nan"), float("nan"), n_iter)
     out = _accept(live, rays, photo, model_K, R0, R, max_residual, min_pixels)
     out.iterations = n_iter
     return out
@@ -186,11 +191,11 @@ def prealign_coarse_to_fine(live_image: torch.Tensor, live_K: Intrinsics, photo:
     n_iter = 0
     for lvl in range(len(lives) - 1, 0, -1):
         res = prealign_rotation(lives[lvl], _rays(Kls[lvl], lives[lvl].device, rays_cache), photos[lvl], Kms[lvl], R,
-                                iterations=iterations, **kwargs)
+                                iterations=iterations, accept=False, **kwargs)
         n_iter += res.iterations
-        R = res.R_rc  # each coarse level keeps its estimate only when it lowered its own error
+        R = res.R_rc
     res = prealign_rotation(live_image, _rays(live_K, live_image.device, rays_cache), photo, model_K, R,
-                            iterations=iterations, **kwargs)
+                            iterations=iterations, accept=False, **kwargs)
     # The accept test against the caller's initial guess, at the given level.
     final = _accept(live_image, _rays(live_K, live_image.device, rays_cache), photo, model_K,
                     np.asarray(R_init, dtype=np.float64), res.R_rc, kwargs.get("max_residual", 0.3),
