@@ -169,13 +169,15 @@ def model_photo(image: torch.Tensor, valid: torch.Tensor, K: Intrinsics) -> torc
 
 
 def prealign_coarse_to_fine(live_image: torch.Tensor, live_K: Intrinsics, photo: torch.Tensor, model_K: Intrinsics,
-                            R_init: np.ndarray, extra_levels: int = 2, iterations: int = 10,
+                            R_init: np.ndarray, extra_levels: int = 2, iterations: int = 10, stop_level: int = 1,
                             rays_cache: dict | None = None, **kwargs) -> PrealignResult:
-    """:func:`prealign_rotation` coarse to fine: first on ``extra_levels`` further halvings of
-    both images (the [1 3 3 1] binomial pyramid of surfels.pyramid, which also blurs: the basin of
-    a photometric solve is about a quarter of the shortest wavelength left in the image), then at
-    the given level. Each level starts from the previous level's estimate; the final accept test
-    (lower photometric error at the given level) decides whether the result is used.
+    """:func:`prealign_rotation` coarse to fine over ``extra_levels`` further halvings of both
+    images (the [1 3 3 1] binomial pyramid of surfels.pyramid, which also blurs: the basin of a
+    photometric solve is about a quarter of the shortest wavelength left in the image), from the
+    coarsest up to level ``stop_level`` (0 = the given images; 1 by default: the caller's ICP +
+    RGB solve refines at the given level anyway, and one level up costs a quarter as much). Each
+    level starts from the previous level's estimate; one accept test at ``stop_level`` (a lower
+    photometric error than ``R_init``) decides whether the result is used.
     rays_cache: optional dict to keep the per-level pixel rays between calls."""
     lives, Kls, photos, Kms = [live_image], [live_K], [photo], [model_K]
     img, valid = photo[0, 0], photo[0, 3] > 0.5
@@ -187,20 +189,18 @@ def prealign_coarse_to_fine(live_image: torch.Tensor, live_K: Intrinsics, photo:
         img, valid = downsample_intensity(img, valid)
         Kms.append(Kms[-1].scaled(0.5))
         photos.append(model_photo(img, valid, Kms[-1]))
-    R = np.asarray(R_init, dtype=np.float64)
+    stop = min(max(0, stop_level), len(lives) - 1)
+    R0 = np.asarray(R_init, dtype=np.float64)
+    R = R0
     n_iter = 0
-    for lvl in range(len(lives) - 1, 0, -1):
+    for lvl in range(len(lives) - 1, stop - 1, -1):
         res = prealign_rotation(lives[lvl], _rays(Kls[lvl], lives[lvl].device, rays_cache), photos[lvl], Kms[lvl], R,
                                 iterations=iterations, accept=False, **kwargs)
         n_iter += res.iterations
         R = res.R_rc
-    res = prealign_rotation(live_image, _rays(live_K, live_image.device, rays_cache), photo, model_K, R,
-                            iterations=iterations, accept=False, **kwargs)
-    # The accept test against the caller's initial guess, at the given level.
-    final = _accept(live_image, _rays(live_K, live_image.device, rays_cache), photo, model_K,
-                    np.asarray(R_init, dtype=np.float64), res.R_rc, kwargs.get("max_residual", 0.3),
-                    kwargs.get("min_pixels", 200))
-    final.iterations = n_iter + res.iterations
+    final = _accept(lives[stop], _rays(Kls[stop], live_image.device, rays_cache), photos[stop], Kms[stop], R0, R,
+                    kwargs.get("max_residual", 0.3), kwargs.get("min_pixels", 200))
+    final.iterations = n_iter
     return final
 
 

@@ -47,10 +47,15 @@ def test_prealign_recovers_a_pure_rotation_from_intensity_alone():
     from surfels.pyramid import downsample_intensity, intensity_from_rgb
 
     img1, _ = downsample_intensity(intensity_from_rgb(torch.from_numpy(c1)))
-    res = prealign_coarse_to_fine(img1, K1, mdl.photo, mdl.intrinsics, np.eye(3))
+    res = prealign_coarse_to_fine(img1, K1, mdl.photo, mdl.intrinsics, np.eye(3), stop_level=0)
     assert res.applied and res.rmse_after < 0.5 * res.rmse_before, res
     err = rotation_angle_deg(res.R_rc.T @ T_live[:3, :3])
     assert err < 0.05, err  # from 2.5 degrees off to a small fraction of a coarse pixel (0.44 deg)
+    # Stopping one level coarser (the default, 80x60 here: 0.87 deg pixels) is still well inside
+    # the ICP + RGB solve's basin.
+    res = prealign_coarse_to_fine(img1, K1, mdl.photo, mdl.intrinsics, np.eye(3))
+    assert res.applied
+    assert rotation_angle_deg(res.R_rc.T @ T_live[:3, :3]) < 0.2
     single = prealign_rotation(img1, pixel_rays(K1), mdl.photo, mdl.intrinsics, np.eye(3))
     assert rotation_angle_deg(single.R_rc.T @ T_live[:3, :3]) > 0.5  # why the coarser levels are needed
     assert live[1] is not None
