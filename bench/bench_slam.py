@@ -18,7 +18,8 @@ Methods: ``surfels`` (SurfelSLAM defaults: frame-to-model ICP + RGB at 320x240, 
 full-resolution render: the pre-speed-up baseline), ``surfels_fullres_fusion`` (today's tracker,
 fusion and map at full resolution, as EF), ``open3d`` (
 ``open3d.t.pipelines.slam.Model``: voxel 0.0058 m, 16^3 blocks, 40000 blocks, depth max 3 m,
-point-to-plane frame-to-model), ``odometry`` (chained frame-to-frame, ``surfels.odometry``).
+point-to-plane frame-to-model), ``surfels_plain_tracking`` (the defaults without the rotation
+pre-alignment and the depth-noise ICP weights), ``odometry`` (chained frame-to-frame, ``surfels.odometry``).
 
     .venv/bin/python bench/bench_slam.py [--datasets tum,loop,loop_noise] [--frames N]
         [--methods surfels,open3d,odometry] [--threads 2] [--loop-frames 120] [--json OUT]
@@ -254,7 +255,16 @@ def run_surfels_fullres_fusion(frames, K):
     return run_surfels(frames, K, SLAMConfig(fusion=FusionConfig(max_fuse_width=0)))
 
 
-METHODS = {"surfels": run_surfels, "surfels_fullres": run_surfels_fullres, "surfels_fullres_fusion": run_surfels_fullres_fusion, "open3d": run_open3d, "odometry": run_odometry}
+def run_surfels_plain_tracking(frames, K):
+    """Today's defaults with the tracker as before issue 11's accuracy work: no rotation
+    pre-alignment, ICP residuals not weighted by the depth noise model (EF's tracker)."""
+    from surfels.config import SLAMConfig
+    from surfels.tracking import TrackingConfig
+
+    return run_surfels(frames, K, SLAMConfig(tracking=TrackingConfig(rotation_prealign=False, icp_depth_noise_weighting=False)))
+
+
+METHODS = {"surfels": run_surfels, "surfels_plain_tracking": run_surfels_plain_tracking, "surfels_fullres": run_surfels_fullres, "surfels_fullres_fusion": run_surfels_fullres_fusion, "open3d": run_open3d, "odometry": run_odometry}
 
 
 def bench_render(threads: int, repeats: int = 15) -> None:

@@ -176,8 +176,10 @@ slam:
     # Lovell 2012; Khoshelham and Elberink 2012 find the same quadratic growth): a point at 3 m is
     # about 10x noisier than one at 1 m, so near surfaces constrain the pose more. The robust
     # (MAD) scale and the Huber test then act on the whitened residuals. Off = every inlier weighs
-    # the same (ElasticFusion).
-    icp_depth_noise_weighting: false
+    # the same (ElasticFusion). Measured (SurfelSLAM, 1 torch thread): TUM fr1/xyz 250 frames
+    # 13.99 vs 14.17 mm ATE (with the TUM default intrinsics 525 px: 14.28 vs 14.95 mm); noisy
+    # synthetic loop 0.30 vs 0.31 mm; no measurable time.
+    icp_depth_noise_weighting: true
     # Constant part of the axial noise model above (metres; Nguyen et al. 2012: 0.0012).
     icp_noise_a: 0.0012
     # Quadratic coefficient of the axial noise model (1/m; Nguyen et al. 2012: 0.0019).
@@ -213,8 +215,12 @@ slam:
     # (surfels.rotation_prealign, as ElasticFusion's implementation does): fast rotation moves the
     # image farther than projective ICP association reaches from the constant-velocity guess,
     # while a pure rotation is found from intensity on every pixel, whatever its depth. Applied
-    # only when it lowers the photometric error, so slow motion keeps its initial guess.
-    rotation_prealign: false
+    # only when it lowers the photometric error, so slow motion keeps its initial guess. Measured
+    # (bench/bench_fast_rotation.py, 90 deg/s yaw sweep, 120 frames 320x240): 'multi' seed 0 13.8
+    # vs 866 mm ATE (without it the turn is taken for a sideways move and never recovered); TUM
+    # fr1/xyz 13.98 (with the noise weighting) vs 13.99 mm; noisy synthetic loop 0.30 vs 0.30 mm.
+    # Needs use_rgb.
+    rotation_prealign: true
     # Gauss-Newton iterations of the pre-alignment (3 parameters; it stops earlier once a step
     # turns the camera by less than 1e-4 rad).
     prealign_iterations: 10

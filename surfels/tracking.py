@@ -80,8 +80,10 @@ class TrackingConfig:
     # Lovell 2012; Khoshelham and Elberink 2012 find the same quadratic growth): a point at 3 m is
     # about 10x noisier than one at 1 m, so near surfaces constrain the pose more. The robust
     # (MAD) scale and the Huber test then act on the whitened residuals. Off = every inlier weighs
-    # the same (ElasticFusion).
-    icp_depth_noise_weighting: bool = False
+    # the same (ElasticFusion). Measured (SurfelSLAM, 1 torch thread): TUM fr1/xyz 250 frames
+    # 13.99 vs 14.17 mm ATE (with the TUM default intrinsics 525 px: 14.28 vs 14.95 mm); noisy
+    # synthetic loop 0.30 vs 0.31 mm; no measurable time.
+    icp_depth_noise_weighting: bool = True
     # Constant part of the axial noise model above (metres; Nguyen et al. 2012: 0.0012).
     icp_noise_a: float = 0.0012
     # Quadratic coefficient of the axial noise model (1/m; Nguyen et al. 2012: 0.0019).
@@ -116,7 +118,11 @@ class TrackingConfig:
     # image farther than projective ICP association reaches from the constant-velocity guess,
     # while a pure rotation is found from intensity on every pixel, whatever its depth. Applied
     # only when it lowers the photometric error, so slow motion keeps its initial guess.
-    rotation_prealign: bool = False
+    # Measured (bench/bench_fast_rotation.py, 90 deg/s yaw sweep, 120 frames 320x240): 'multi'
+    # seed 0 13.8 vs 866 mm ATE (without it the turn is taken for a sideways move and never
+    # recovered); TUM fr1/xyz 13.98 (with the noise weighting) vs 13.99 mm; noisy synthetic loop
+    # 0.30 vs 0.30 mm. Needs use_rgb.
+    rotation_prealign: bool = True
     # Gauss-Newton iterations of the pre-alignment (3 parameters; it stops earlier once a step
     # turns the camera by less than 1e-4 rad).
     prealign_iterations: int = 10

@@ -85,7 +85,7 @@ def test_tracker_with_prealignment_converges_from_a_fast_turn():
     # from rest, so the constant-velocity guess is the render's pose): ~14 px at 320x240.
     T_live = _rot([0.0, 1.0, 0.0], 3.0) @ se3_exp(np.array([0.01, 0.0, 0.005, 0.0, 0.0, 0.0]))
     model, d1, c1 = make_pair(K_SMALL, np.eye(4), T_live)
-    cfg = TrackingConfig()
+    cfg = TrackingConfig(rotation_prealign=False)
     pre = FrameToModelTracker(K_SMALL, TrackingConfig(rotation_prealign=True)).track(d1, c1, model, np.eye(4))
     assert pre.ok, pre.reason
     assert pre.stats["prealign_applied"]
