@@ -118,10 +118,11 @@ class TrackingConfig:
     # image farther than projective ICP association reaches from the constant-velocity guess,
     # while a pure rotation is found from intensity on every pixel, whatever its depth. Applied
     # only when it lowers the photometric error, so slow motion keeps its initial guess.
-    # Measured (bench/bench_fast_rotation.py, 90 deg/s yaw sweep, 120 frames 320x240): 'multi'
-    # seed 0 13.8 vs 866 mm ATE (without it the turn is taken for a sideways move and never
-    # recovered); TUM fr1/xyz 13.98 (with the noise weighting) vs 13.99 mm; noisy synthetic loop
-    # 0.30 vs 0.30 mm. Needs use_rgb.
+    # Measured (bench/bench_fast_rotation.py, +-30 deg yaw sweep peaking at 96 deg/s, 120 frames
+    # 320x240, 'multi' seed 0): 6.4 vs 13.7 mm ATE with the depth-noise ICP weights, 13.8 vs
+    # 866 mm without them (there the turn is taken for a sideways move and never recovered);
+    # 'single' seed 1: 13.8 vs 35.7 mm; TUM fr1/xyz 13.98 (with the noise weighting) vs 13.99 mm; noisy synthetic loop 0.30 vs
+    # 0.30 mm; tracking time unchanged within the noise of the shared machine. Needs use_rgb.
     rotation_prealign: bool = True
     # Gauss-Newton iterations of the pre-alignment (3 parameters; it stops earlier once a step
     # turns the camera by less than 1e-4 rad).
