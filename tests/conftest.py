@@ -1,4 +1,4 @@
-"""Shared fixtures: the TUM sample (skipped when absent)."""
+"""Shared fixtures: the TUM sample (skipped when absent), one torch thread."""
 
 from __future__ import annotations
 
@@ -22,3 +22,13 @@ def tum_sample() -> Path:
     if not (TUM_SAMPLE / "associations.txt").is_file():
         pytest.skip(f"TUM sample not present at {TUM_SAMPLE}")
     return TUM_SAMPLE
+
+
+@pytest.fixture
+def one_torch_thread():
+    """Torch on one intra-op thread for the test (restored after): the test machine's cores are
+    shared, and one thread keeps OpenMP from spin-waiting against the other processes."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

@@ -11,7 +11,6 @@ import math
 
 import numpy as np
 import pytest
-import torch
 
 from surfels.camera import Intrinsics, RGBDFrame
 from surfels.config import SLAMConfig
@@ -27,12 +26,7 @@ from test_tracking import pose_error
 K = Intrinsics(320, 240, 262.5, 262.5, 159.5, 119.5)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def yaw_pose(x: float, yaw_deg: float) -> np.ndarray:

@@ -17,12 +17,7 @@ from tests.test_tracking import K_SMALL, make_pair, pose_error, render_scene
 from objectfusion.synthetic.fast_rotation import yaw_sweep_poses
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _rot(axis, deg):

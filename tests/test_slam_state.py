@@ -21,12 +21,7 @@ from surfels.slam import SurfelSLAM
 from test_relocalisation import K, frame_at, teleport_sequence
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

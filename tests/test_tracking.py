@@ -71,13 +71,7 @@ def pose_error(T: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(E[:3, 3]) * 1e3), rotation_angle_deg(E[:3, :3])
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # The test machine's cores are shared: one torch thread avoids OpenMP spin-waiting.
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def make_pair(K: Intrinsics, T_ref: np.ndarray, T_live: np.ndarray, **scene):

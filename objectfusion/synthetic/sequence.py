@@ -104,16 +104,20 @@ class SyntheticSequence:
             lo, hi = m.model.bounds()
             self._mover_centers[m.instance_id] = (lo + hi) / 2.0
         self._obstacle_center = None if self.layout.obstacle is None else self._mover_centers[self.layout.obstacle.instance_id]
-        # 4 images' worth of each kind of noise sample; each frame reads random windows of them
+        self._make_noise_pools(_STREAM_NOISE)
+        self.renderer = SceneRenderer(self.layout, self.intrinsics, texture, self.config.threads)
+        self.objects: list[SceneObject] = self.objects_at(0)
+
+    def _make_noise_pools(self, stream: int) -> None:
+        """4 images' worth of each kind of noise sample (when noise is on), drawn from the seed's
+        random stream ``stream``; each frame reads random windows of them."""
         pixels = self.intrinsics.width * self.intrinsics.height
         self._pool = self._uniform_pool = self._color_pool = None
         if self.noise:
-            pool_rng = self._rng(_STREAM_NOISE)
+            pool_rng = self._rng(stream)
             self._pool = GaussianPool(pool_rng, 4 * pixels)
             self._uniform_pool = UniformPool(pool_rng, 4 * pixels)
             self._color_pool = QuantisedGaussianPool(pool_rng, 4 * 3 * pixels, self.config.depth_noise.color_sigma)
-        self.renderer = SceneRenderer(self.layout, self.intrinsics, texture, self.config.threads)
-        self.objects: list[SceneObject] = self.objects_at(0)
 
     def _rng(self, stream: int, *more: int) -> np.random.Generator:
         return np.random.default_rng([self.seed, stream, *more])

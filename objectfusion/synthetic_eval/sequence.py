@@ -15,7 +15,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from objectfusion.synthetic.config import SyntheticConfig
-from objectfusion.synthetic.noise import GaussianPool, QuantisedGaussianPool, UniformPool
 from objectfusion.synthetic.renderer import SceneRenderer
 from objectfusion.synthetic.sequence import DEFAULT_FRAMES, SyntheticSequence, scaled_intrinsics
 from objectfusion.synthetic_eval.layout import build_eval_layout
@@ -74,13 +73,7 @@ class EvalSequence(SyntheticSequence):
         self._mover_centers = {}
         self.walk_events = {}
         self._obstacle_center = None
-        pixels = self.intrinsics.width * self.intrinsics.height
-        self._pool = self._uniform_pool = self._color_pool = None
-        if self.noise:
-            pool_rng = self._rng(_STREAM_NOISE)
-            self._pool = GaussianPool(pool_rng, 4 * pixels)
-            self._uniform_pool = UniformPool(pool_rng, 4 * pixels)
-            self._color_pool = QuantisedGaussianPool(pool_rng, 4 * 3 * pixels, self.config.depth_noise.color_sigma)
+        self._make_noise_pools(_STREAM_NOISE)
         self.renderer = SceneRenderer(self.layout, self.intrinsics, texture, self.config.threads)
         self.objects = self.objects_at(0)
 
