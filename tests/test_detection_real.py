@@ -16,7 +16,7 @@ from detection.ssd import OIDV4_DROPPED, OIDV4_TO_COCO, SSDMobileNetV2Detector, 
 from detection.vocabulary import COCO80, class_id
 
 TUM_DIR = Path(__file__).parent / "data" / "tum" / "rgb"
-SHARED_TUM = Path("/work/shared/data/tum_fr1_xyz_250/rgb")
+SHARED_TUM = Path(__file__).resolve().parents[2] / "shared" / "data" / "tum_fr1_xyz_250" / "rgb"  # beside the checkout
 DESK_CLASSES = {"tv", "keyboard", "mouse", "cup"}
 
 
