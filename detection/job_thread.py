@@ -4,6 +4,9 @@
 :meth:`JobThread.submit` hands a job over unless one is still running (so at most one is in
 flight and the caller never waits); :meth:`JobThread.take` returns the finished results, oldest
 first, and the error a job raised, if any, for the caller to re-raise on its own thread.
+``inline=True`` gives the same interface without a thread: :meth:`JobThread.submit` runs the job
+on the caller's thread (its error is raised there) and keeps the result for :meth:`take`, so a
+synchronous and an asynchronous caller are one code path.
 """
 
 from __future__ import annotations
@@ -13,9 +16,10 @@ from typing import Any, Callable, Optional
 
 
 class JobThread:
-    """Runs ``run(job)`` for each submitted job on a daemon thread named ``name``."""
+    """Runs ``run(job)`` for each submitted job on a daemon thread named ``name`` (or, with
+    ``inline``, on the caller's thread inside :meth:`submit`)."""
 
-    def __init__(self, run: Callable[[Any], Any], name: str) -> None:
+    def __init__(self, run: Callable[[Any], Any], name: str, inline: bool = False) -> None:
         self._run = run
         self._results: list = []
         self._error: Optional[BaseException] = None
@@ -25,8 +29,9 @@ class JobThread:
         self._wake = threading.Event()
         self._job: Any = None
         self._closed = False
-        self._thread = threading.Thread(target=self._work, name=name, daemon=True)
-        self._thread.start()
+        self._thread = None if inline else threading.Thread(target=self._work, name=name, daemon=True)
+        if self._thread is not None:
+            self._thread.start()
 
     @property
     def busy(self) -> bool:
@@ -37,6 +42,11 @@ class JobThread:
         """Start ``job``; False (job not taken) while another is in flight."""
         if self._closed:
             raise RuntimeError("JobThread.submit after close()")
+        if self._thread is None:  # inline: run now, an error goes to the caller
+            result = self._run(job)
+            with self._lock:
+                self._results.append(result)
+            return True
         if self.busy:
             return False
         self._idle.clear()
@@ -81,5 +91,6 @@ class JobThread:
         if self._closed:
             return
         self._closed = True
-        self._wake.set()
-        self._thread.join()
+        if self._thread is not None:
+            self._wake.set()
+            self._thread.join()

@@ -97,9 +97,8 @@ class DetectionScheduler:
         self.class_filter = ClassFilter(allow, deny)
         self._pass_identity = _accepts_frame_identity(detector)
         self.submitted = self.selected = self.run = self.dropped_busy = 0
-        self._results: list[DetectionBatch] = []  # batches of inline runs, until polled
         self._closed = False
-        self._thread = JobThread(lambda job: self._run_detector(*job), "detection-worker") if self.asynchronous else None
+        self._jobs = JobThread(lambda job: self._run_detector(*job), "detection-worker", inline=not self.asynchronous)
 
     def is_selected(self, frame_index: int) -> bool:
         """Whether frame ``frame_index`` is due for detection (frame_index % every_n == 0)."""
@@ -108,7 +107,7 @@ class DetectionScheduler:
     @property
     def busy(self) -> bool:
         """True while a frame is in flight on the worker."""
-        return self._thread is not None and self._thread.busy
+        return self._jobs.busy
 
     def _run_detector(self, frame_index: int, timestamp: float, rgb: np.ndarray) -> DetectionBatch:
         start = time.perf_counter()
@@ -132,23 +131,16 @@ class DetectionScheduler:
         if not self.is_selected(frame_index):
             return False
         self.selected += 1
-        if not self.asynchronous:
-            batch = self._run_detector(int(frame_index), float(timestamp), rgb)
-            self.run += 1
-            self._results.append(batch)
-            return True
-        if not self._thread.submit((int(frame_index), float(timestamp), np.array(rgb, copy=True))):
+        if self.asynchronous:
+            rgb = np.array(rgb, copy=True)
+        if not self._jobs.submit((int(frame_index), float(timestamp), rgb)):
             self.dropped_busy += 1
             return False
         self.run += 1
         return True
 
     def _take(self) -> list[DetectionBatch]:
-        out, self._results = self._results, []
-        error = None
-        if self._thread is not None:
-            done, error = self._thread.take()
-            out += done
+        out, error = self._jobs.take()
         if error is not None:
             raise RuntimeError(f"detector {getattr(self.detector, 'name', self.detector)!r} failed on the "
                                "worker thread") from error
@@ -160,7 +152,7 @@ class DetectionScheduler:
 
     def drain(self, timeout: Optional[float] = None) -> list[DetectionBatch]:
         """Wait (up to ``timeout`` s) for the frame in flight, then return all finished batches."""
-        if self._thread is not None and not self._thread.wait_idle(timeout):
+        if not self._jobs.wait_idle(timeout):
             raise TimeoutError(f"detection still running after {timeout} s")
         return self._take()
 
@@ -169,8 +161,7 @@ class DetectionScheduler:
         if self._closed:
             return
         self._closed = True
-        if self._thread is not None:
-            self._thread.close()
+        self._jobs.close()
 
     def __enter__(self) -> "DetectionScheduler":
         return self

@@ -91,14 +91,13 @@ class SemanticWorker:
         self.asynchronous = bool(asynchronous)
         self.follow_up = follow_up
         self.submitted = self.dropped_busy = 0
-        self._results: list[SemanticResult] = []  # results of inline jobs, until polled
         self._unapplied: set[int] = set()  # frames submitted whose results poll() has not returned
         self._closed = False
-        self._thread = JobThread(self._run, "semantic-worker") if self.asynchronous else None
+        self._jobs = JobThread(self._run, "semantic-worker", inline=not self.asynchronous)
 
     @property
     def busy(self) -> bool:
-        return self._thread is not None and self._thread.busy
+        return self._jobs.busy
 
     def _run(self, job: SemanticJob) -> SemanticResult:
         self.scheduler.submit(job.index, job.timestamp, job.color)
@@ -116,9 +115,7 @@ class SemanticWorker:
         if self._closed:
             raise RuntimeError("SemanticWorker.submit after close()")
         self._unapplied.add(job.index)  # before the job can finish and be polled
-        if not self.asynchronous:
-            self._results.append(self._run(job))
-        elif not self._thread.submit(job):
+        if not self._jobs.submit(job):
             self._unapplied.discard(job.index)
             self.dropped_busy += 1
             return False
@@ -127,11 +124,7 @@ class SemanticWorker:
 
     def poll(self) -> list[SemanticResult]:
         """Finished results (oldest first); never blocks."""
-        out, self._results = self._results, []
-        error = None
-        if self._thread is not None:
-            done, error = self._thread.take()
-            out += done
+        out, error = self._jobs.take()
         self._unapplied.difference_update(r.job.index for r in out)
         if error is not None:
             self._unapplied.clear()
@@ -144,8 +137,7 @@ class SemanticWorker:
 
     def drain(self) -> list[SemanticResult]:
         """Wait for the job in flight, then return every finished result."""
-        if self._thread is not None:
-            self._thread.wait_idle()
+        self._jobs.wait_idle()
         return self.poll()
 
     def close(self) -> None:
@@ -153,5 +145,4 @@ class SemanticWorker:
         if self._closed:
             return
         self._closed = True
-        if self._thread is not None:
-            self._thread.close()
+        self._jobs.close()

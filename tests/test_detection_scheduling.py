@@ -142,3 +142,18 @@ def test_scheduler_from_config_with_replay(tmp_path):
     assert [(b.frame_index, b.detections[0].x_left) for b in sched.poll()] == [(0, 0), (3, 3), (6, 6), (9, 9)]
     with pytest.raises(ValueError, match="every_n"):
         DetectionScheduler(PixelDetector(), every_n=0)
+
+
+def test_job_thread_inline_runs_on_submit_and_raises_there():
+    from detection.job_thread import JobThread
+
+    calls = []
+    jobs = JobThread(lambda x: calls.append(x) or 2 * x, "inline", inline=True)
+    assert jobs.submit(3) and jobs.submit(4)  # never busy: both run, in order
+    assert calls == [3, 4] and not jobs.busy and jobs.wait_idle(0)
+    assert jobs.take() == ([6, 8], None) and jobs.take() == ([], None)
+    failing = JobThread(lambda x: 1 / x, "inline", inline=True)
+    with pytest.raises(ZeroDivisionError):
+        failing.submit(0)  # the caller's own error, not one handed over by take()
+    assert failing.take() == ([], None)
+    jobs.close()
