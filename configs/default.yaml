@@ -28,6 +28,13 @@ dataset:
   # tum_fr1_xyz_250 the ATE is 14.1 mm stamped by depth against 16.6 mm stamped by colour) or
   # "color" (the image the detector sees; what most TUM tools write).
   timestamp: depth
+  # Undistort colour (bilinear) and depth (nearest neighbour) with the camera's lens distortion
+  # when its intrinsics give one (camera.json's "dist", the TUM fr1/fr2 presets), so that the
+  # pinhole tracker and fusion see pinhole images (objectfusion.datasets.undistort). TUM fr1's
+  # distortion makes the scene and the trajectory a few per cent too large otherwise: on
+  # tum_fr1_xyz_250 the ATE is 12.3 mm undistorted against 14.0 mm as recorded. false = use the
+  # images as recorded (what most TUM evaluations do).
+  undistort: true
   # ROS bags: the colour image topic (sensor_msgs/Image or CompressedImage); null = auto-detect
   # (an image topic named like rgb/color, not like depth/infrared; raw preferred over compressed).
   rgb_topic: null

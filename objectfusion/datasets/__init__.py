@@ -32,6 +32,7 @@ from objectfusion.datasets.sevenscenes import DEPTH_SCALE as SEVEN_SCENES_DEPTH_
 from objectfusion.datasets.sevenscenes import INVALID_DEPTH as SEVEN_SCENES_INVALID
 from objectfusion.datasets.sevenscenes import is_sevenscenes, list_sevenscenes_frames
 from objectfusion.datasets.tum import associations_are_depth_first, list_tum_frames
+from objectfusion.datasets.undistort import Undistorter, has_distortion
 
 __all__ = ["Dataset", "DatasetConfig", "DatasetError", "FrameSource", "open_dataset", "detect_layout", "LAYOUTS"]
 
@@ -78,18 +79,21 @@ def _camera_for(path: Path, layout: str, config: DatasetConfig) -> intr_mod.Came
     if layout == "tum":
         preset = intr_mod.tum_preset_for(path)
         if preset is not None:
-            return intr_mod.preset_model(preset[1], TUM_DEPTH_SCALE, f"preset TUM {preset[0]}")
+            return intr_mod.preset_model(preset[1], TUM_DEPTH_SCALE, f"preset TUM {preset[0]}",
+                                         distortion=intr_mod.TUM_DISTORTION[preset[0]])
     raise DatasetError(
         f"{path}: unknown intrinsics; add a camera.json (width, height, fx, fy, cx, cy, depth_scale) "
         "or pass --intrinsics FILE (TUM folders named freiburg1/2/3 and ICL-NUIM get presets)"
     )
 
 
-def _disk_loader(depth_scale: float, invalid: int | None):
+def _disk_loader(depth_scale: float, invalid: int | None, undistort: Undistorter | None = None):
     def load(src: FrameSource):
         color = read_color(src.color_path)
         depth = read_depth(src.depth_path, depth_scale, invalid)
         check_same_size(color, depth, src.color_path, src.depth_path)
+        if undistort is not None:
+            color, depth = undistort(color, depth)
         return color, depth, {}
 
     return load
@@ -159,6 +163,9 @@ def open_dataset(spec: str | Path, config: DatasetConfig | None = None) -> Datas
         invalid = None
         if config.intrinsics is None and intr_mod.find_intrinsics_file(path) is None:
             raise DatasetError(f"{path}: plain layout needs camera.json (width, height, fx, fy, cx, cy, depth_scale)")
+    undistort = None
+    if config.undistort and has_distortion(camera.distortion):
+        undistort = Undistorter(camera.intrinsics, tuple(camera.distortion))
     return Dataset(layout=layout, path=str(path), intrinsics=camera.intrinsics, depth_scale=camera.depth_scale,
-                   sources=sources, load_pixels=_disk_loader(camera.depth_scale, invalid), config=config,
-                   intrinsics_source=camera.source)
+                   sources=sources, load_pixels=_disk_loader(camera.depth_scale, invalid, undistort), config=config,
+                   intrinsics_source=camera.source + (" (undistorted)" if undistort is not None else ""))
