@@ -211,6 +211,18 @@ slam:
     huber_k: 1.345
     # Lower bound (metres) on the ICP residual scale used for normalisation (sensor noise floor).
     icp_sigma_floor_m: 0.0005
+    # Also bound the ICP residual scale from below by what the depth noise model predicts for one
+    # live point (icp_noise_* at 1 m, the unit of the whitened residuals, divided by 2^l at a
+    # pyramid level averaged from 4^l raw pixels), with icp_depth_noise_weighting on. The measured
+    # (MAD) scale normalises the term, but a live point is never more certain than its sensor: a
+    # residual spread below the sensor's noise means the live depth agrees with the model by
+    # construction (the same quantisation terraces and noise the model was fused from, seen again
+    # from nearly the same pose), and weighting ICP by that agreement locks the pose to the
+    # previous one. Measured (bench/bench_noisy_tracking.py, where the MAD fell to the old 0.5 mm
+    # floor against the model's 1.9 mm), position error with / without: noisy 'single' 320x240 max
+    # 10.8 / 13.9 mm (mean 4.8 / 6.1), 'multi' 320x240 30 frames mean 3.0 / 7.6 mm, 'single'
+    # 640x480 mean 1.3 / 1.2 mm; TUM fr1/xyz 250 frames 12.34 / 12.34 mm ATE.
+    icp_sigma_noise_floor: true
     # Lower bound (intensity, [0, 1]) on the RGB residual scale used for normalisation.
     rgb_sigma_floor: 0.004
     # Photometric residuals larger than this (intensity, [0, 1]) are treated as outliers.
@@ -468,6 +480,13 @@ slam:
     # = every tracked frame, as ElasticFusion). Each try renders the inactive model (about a
     # tracking render) and, when it covers enough of the view, runs one tracking solve.
     local_every: 2
+    # What a local closure registers to the inactive model prediction at the current pose: "model"
+    # = the active model prediction at that pose (ElasticFusion's model-to-model registration; the
+    # source is the fused map, the same surface the tracked frame was fused into, so an accepted
+    # correction moves exactly that surface onto the old one), "frame" = the live frame (its noise
+    # and its pixels that the active model explains but the old model does not enter the
+    # registration).
+    local_registration: model
     # Global closure: query the keyframe database every this many tracked frames (a fern code,
     # plus ORB + PnP when an old keyframe is similar enough). 0 = no global closure.
     global_every: 5

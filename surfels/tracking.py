@@ -100,6 +100,18 @@ class TrackingConfig:
     huber_k: float = 1.345
     # Lower bound (metres) on the ICP residual scale used for normalisation (sensor noise floor).
     icp_sigma_floor_m: float = 0.0005
+    # Also bound the ICP residual scale from below by what the depth noise model predicts for one
+    # live point (icp_noise_* at 1 m, the unit of the whitened residuals, divided by 2^l at a
+    # pyramid level averaged from 4^l raw pixels), with icp_depth_noise_weighting on. The
+    # measured (MAD) scale normalises the term, but a live point is never more certain than its
+    # sensor: a residual spread below the sensor's noise means the live depth agrees with the
+    # model by construction (the same quantisation terraces and noise the model was fused from,
+    # seen again from nearly the same pose), and weighting ICP by that agreement locks the pose
+    # to the previous one. Measured (bench/bench_noisy_tracking.py, where the MAD fell to the old
+    # 0.5 mm floor against the model's 1.9 mm), position error with / without: noisy 'single'
+    # 320x240 max 10.8 / 13.9 mm (mean 4.8 / 6.1), 'multi' 320x240 30 frames mean 3.0 / 7.6 mm,
+    # 'single' 640x480 mean 1.3 / 1.2 mm; TUM fr1/xyz 250 frames 12.34 / 12.34 mm ATE.
+    icp_sigma_noise_floor: bool = True
     # Lower bound (intensity, [0, 1]) on the RGB residual scale used for normalisation.
     rgb_sigma_floor: float = 0.004
     # Photometric residuals larger than this (intensity, [0, 1]) are treated as outliers.
@@ -296,6 +308,8 @@ class _LiveLevel:
     # N: sigma(1 m) / sigma(z) per point, the ICP residual's whitening factor relative to a point
     # 1 m away under the depth noise model (None without TrackingConfig.icp_depth_noise_weighting).
     icp_whiten: torch.Tensor | None = None
+    # Lower bound (metres, whitened units) of the ICP residual scale at this level.
+    icp_sigma_floor: float = 0.0
 
 
 @dataclass
@@ -399,6 +413,7 @@ class FrameToModelTracker:
                     n_depth=int(dvalid.sum()),
                     image=img,
                     icp_whiten=self._icp_whiten(vsel[2]) if cfg.icp_depth_noise_weighting else None,
+                    icp_sigma_floor=self._icp_sigma_floor(lvl),
                 )
             )
         return levels
@@ -412,6 +427,17 @@ class FrameToModelTracker:
                                        extra_levels=cfg.prealign_extra_levels, iterations=cfg.prealign_iterations,
                                        rays_cache=self._rays, huber_k=cfg.huber_k, sigma_floor=cfg.rgb_sigma_floor,
                                        max_residual=cfg.rgb_max_residual)
+
+    def _icp_sigma_floor(self, lvl: int) -> float:
+        """Lower bound (metres) of the ICP residual scale at pyramid level ``lvl``: icp_sigma_floor_m,
+        and with icp_sigma_noise_floor (and the depth-noise weighting) the noise model's sigma at
+        1 m over 2^lvl (a level-l point is the mean of 4^l raw depths)."""
+        cfg = self.config
+        floor = cfg.icp_sigma_floor_m
+        if cfg.icp_sigma_noise_floor and cfg.icp_depth_noise_weighting:
+            ref = cfg.icp_noise_a + cfg.icp_noise_b * (1.0 - cfg.icp_noise_z0) ** 2
+            floor = max(floor, ref / 2.0**lvl)
+        return floor
 
     def _icp_whiten(self, z: torch.Tensor) -> torch.Tensor:
         """sigma(1 m) / sigma(z) for camera-frame depths z (metres) under the axial noise model
@@ -529,14 +555,14 @@ class FrameToModelTracker:
 
         stats["icp_sq_sum"] = torch.dot(r_icp * inlier, r_icp)
         if live.icp_whiten is None:
-            sig_icp = _robust_sigma(r_icp, inlier, cfg.icp_sigma_floor_m)
+            sig_icp = _robust_sigma(r_icp, inlier, live.icp_sigma_floor)
             # Rejected pairs keep their (finite) Jacobian rows: a weight of 0 removes them.
             w_icp = _huber_weights_(r_icp.abs(), sig_icp, cfg.huber_k, cfg.icp_weight / sig_icp**2, inlier)
         else:
             # Whitened residuals r * whiten: scale and Huber test on those, and the weight of the
             # unwhitened row carries whiten^2 (the relative inverse variance).
             r_white = r_icp * live.icp_whiten
-            sig_icp = _robust_sigma(r_white, inlier, cfg.icp_sigma_floor_m)
+            sig_icp = _robust_sigma(r_white, inlier, live.icp_sigma_floor)
             w_icp = _huber_weights_(r_white.abs_(), sig_icp, cfg.huber_k, cfg.icp_weight / sig_icp**2, inlier)
             w_icp.mul_(live.icp_whiten).mul_(live.icp_whiten)
         M[:3] = n

@@ -333,3 +333,40 @@ def test_frame_to_frame_odometry_follows_a_short_sequence(method, tol_mm):
 def test_frame_to_frame_odometry_rejects_unknown_method():
     with pytest.raises(ValueError, match="method"):
         frame_to_frame_odometry([], K_SMALL, method="magic")
+
+
+def test_icp_scale_floor_follows_the_depth_noise_model():
+    K = Intrinsics(320, 240, 262.0, 262.0, 160.0, 120.0)
+    sigma_1m = 0.0012 + 0.0019 * (1.0 - 0.4) ** 2  # the noise model at 1 m (Nguyen et al. 2012)
+    on = FrameToModelTracker(K, TrackingConfig())
+    assert on._icp_sigma_floor(0) == pytest.approx(sigma_1m)
+    assert on._icp_sigma_floor(1) == pytest.approx(sigma_1m / 2)  # mean of 4 raw depths
+    off = FrameToModelTracker(K, TrackingConfig(icp_sigma_noise_floor=False))
+    assert off._icp_sigma_floor(0) == pytest.approx(0.0005)
+    plain = FrameToModelTracker(K, TrackingConfig(icp_depth_noise_weighting=False))
+    assert plain._icp_sigma_floor(0) == pytest.approx(0.0005)
+
+
+def test_noisy_320_frames_follow_the_camera():
+    """Noisy 320x240 frames (the known problem of issue 11): with the ICP scale floored at the
+    sensor's noise the estimate follows the camera (mean position error 3.0 mm over 30 frames of
+    'multi', seed 1); with the scale free to fall below it, the ICP term locks the pose to the
+    previous one (7.6 mm)."""
+    from objectfusion.synthetic.sequence import SyntheticSequence
+    from surfels.config import SLAMConfig
+    from surfels.slam import SurfelSLAM
+
+    seq = SyntheticSequence(preset="multi", frames=30, seed=1, noise=True, width=320, height=240)
+    errors = {}
+    for floor in (True, False):
+        cfg = SLAMConfig()
+        cfg.tracking.icp_sigma_noise_floor = floor
+        slam = SurfelSLAM(cfg, seq.intrinsics)
+        T0inv, err = np.linalg.inv(seq.pose(0)), []
+        for i in range(30):
+            r = slam.step(seq[i])
+            est = np.linalg.inv(slam.trajectory()[1][0]) @ r.pose
+            err.append(np.linalg.norm(est[:3, 3] - (T0inv @ seq.pose(i))[:3, 3]))
+        errors[floor] = float(np.mean(err))
+    assert errors[True] < 0.005
+    assert errors[False] > errors[True] + 0.002
