@@ -5,7 +5,10 @@ the active ones, so a camera that comes back to a place it mapped long ago maps 
 drift accumulated on the way shows as a second copy of the surface. A closure registers the live
 frame (already tracked against the active model at pose ``T``) to the *inactive* model:
 
-- local closure: the inactive model rendered at ``T``, registered from ``T`` (small drift);
+- local closure: the *active model prediction* at ``T`` registered to the *inactive model
+  prediction* at ``T`` (model to model, as ElasticFusion does): both are fused, denoised surfaces
+  seen from the same camera, so their residual measures how far the two copies of the place lie
+  apart, not the live frame's noise (``local_registration``);
 - global closure: a keyframe of the database (:mod:`surfels.keyframes`: fern retrieval, ORB +
   PnP-RANSAC; :mod:`surfels.relocalisation` makes the candidates) older than the active window
   proposes a pose; the inactive model rendered there is registered from that pose (drift beyond
@@ -33,6 +36,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import torch
@@ -55,6 +59,13 @@ class LoopClosureConfig:
     # (1 = every tracked frame, as ElasticFusion). Each try renders the inactive model (about a
     # tracking render) and, when it covers enough of the view, runs one tracking solve.
     local_every: int = 2
+    # What a local closure registers to the inactive model prediction at the current pose:
+    # "model" = the active model prediction at that pose (ElasticFusion's model-to-model
+    # registration; the source is the fused map, the same surface the tracked frame was fused
+    # into, so an accepted correction moves exactly that surface onto the old one), "frame" = the
+    # live frame (its noise and its pixels that the active model explains but the old model
+    # does not enter the registration).
+    local_registration: Literal["model", "frame"] = "model"
     # Global closure: query the keyframe database every this many tracked frames (a fern code,
     # plus ORB + PnP when an old keyframe is similar enough). 0 = no global closure.
     global_every: int = 5
@@ -232,15 +243,25 @@ class LoopCloser:
 
     # ------------------------------------------------------------------------------------------
 
-    def _register(self, slam, frame, depth_f, color_f, start: np.ndarray, inactive, exclude):
-        """(tracking result, inactive render at ``start``) or (None, reason)."""
+    def _register(self, slam, frame, depth_f, color_f, start: np.ndarray, inactive, exclude, model_source: bool = False):
+        """(tracking result, inactive render at ``start``) or (None, reason). ``model_source``:
+        register the active model prediction at ``start`` instead of the live frame."""
         cfg = self.config
         rc, K_r = slam.config.render, slam._tracking_render_intrinsics()
         render = render_map(slam.map, start, K_r, mask=inactive, splat_max=rc.view_splat_max)
         covered = int((render.index >= 0).sum())
         if covered < cfg.min_inactive_coverage * render.index.numel():
             return None, _NO_VIEW
-        res = slam._track(frame, depth_f, color_f, render, start, exclude)
+        if model_source:
+            # The active model prediction (stable surfels first, hole-free) as the "live" frame:
+            # its depth and colour at the render resolution, which is a level of the tracker's
+            # pyramid (surfels.tracking.FrameToModelTracker.model_level).
+            thr = slam.config.map.confidence_threshold if rc.stable_first else None
+            act = render_map(slam.map, start, K_r, mask=slam.active_mask(), splat_max=rc.view_splat_max, stable_confidence=thr)
+            level = slam._tracker.model_level(act)
+            res = slam._tracker.track(act.depth, act.color, render, start, level=level)
+        else:
+            res = slam._track(frame, depth_f, color_f, render, start, exclude)
         if not res.ok:
             return None, f"registration failed ({res.reason})"
         s, ref = res.stats, slam._monitor.reference()
@@ -261,7 +282,8 @@ class LoopCloser:
         """(new pose, None) after an accepted closure, or (pose, reason it was not)."""
         cfg = self.config
         t0 = time.perf_counter()
-        out, why = self._register(slam, frame, depth_f, color_f, start, inactive, exclude)
+        out, why = self._register(slam, frame, depth_f, color_f, start, inactive, exclude,
+                                  model_source=kind == "local" and cfg.local_registration == "model")
         if out is None:
             return pose, why
         res, inactive_render = out
