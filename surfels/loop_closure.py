@@ -104,6 +104,16 @@ class LoopClosureConfig:
     # inactive surfels in view are made active again (fusion merges into them) and the map stays.
     min_correction_m: float = 0.002
     min_correction_deg: float = 0.2
+    # Model-to-model local closures: apply a correction only when it lowers the point-to-plane
+    # RMSE between the active and the inactive model prediction (same pixel-wise association
+    # before and after, surfels.loop_closure.alignment_rmse) to at most this fraction of what it
+    # was at the tracked pose. A real drift leaves the two copies of a place visibly apart and the
+    # correction brings them together; where they already agree (no drift to close) the
+    # registration's answer is its own noise, and applying it bends a correct map: on the TUM
+    # sample with a 40-frame active window four such corrections of 2-10 mm each moved the pose
+    # 1-9 mm away from the truth (12.46 -> 12.90 mm ATE). Such views are taken back into the
+    # active model instead (as an aligned view). 1 = no test.
+    max_residual_ratio: float = 0.7
     # A correction larger than either of these is not a local closure (the tracker's basin is
     # ~the 10 cm association gate); global closures may be larger.
     max_local_correction_m: float = 0.1
@@ -154,6 +164,38 @@ class MapDeformation:
         map generation :attr:`map_generation`; zeros when ``rows`` selects none."""
         d = self.surfel_displacement[rows]
         return d.mean(0).double().cpu().numpy() if len(d) else np.zeros(3)
+
+
+def alignment_rmse(src, dst, H: np.ndarray, dist_m: float, normal_deg: float) -> tuple[float, int]:
+    """Point-to-plane RMSE (metres) and pair count between two renders of the map from one camera:
+    ``src``'s surfels moved by the world transform ``H`` (4x4) are projected into ``dst``
+    (:class:`surfels.records.MapRender`, same camera) and paired with the surfel at that pixel
+    when within ``dist_m`` and ``normal_deg`` of it. Nan when fewer than 10 pairs."""
+    ok = (src.index >= 0).reshape(-1)
+    p = src.vertex.reshape(-1, 3)[ok].double()
+    n_s = src.normal.reshape(-1, 3)[ok].double()
+    Ht = torch.as_tensor(H, dtype=torch.float64, device=p.device)
+    p = p @ Ht[:3, :3].T + Ht[:3, 3]
+    n_s = n_s @ Ht[:3, :3].T
+    T_cw = torch.as_tensor(np.linalg.inv(dst.T_wc), dtype=torch.float64, device=p.device)
+    pc = p @ T_cw[:3, :3].T + T_cw[:3, 3]
+    K = dst.intrinsics
+    z = pc[:, 2].clamp(min=1e-6)
+    u = torch.round(K.fx * pc[:, 0] / z + K.cx).long()
+    v = torch.round(K.fy * pc[:, 1] / z + K.cy).long()
+    h, w = dst.index.shape
+    inside = (pc[:, 2] > 1e-6) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    lin = (v.clamp(0, h - 1) * w + u.clamp(0, w - 1))
+    hit = inside & (dst.index.reshape(-1)[lin] >= 0)
+    q = dst.vertex.reshape(-1, 3)[lin].double()
+    n_d = dst.normal.reshape(-1, 3)[lin].double()
+    diff = p - q
+    r = (diff * n_d).sum(1)
+    pair = hit & ((diff * diff).sum(1) < dist_m**2) & ((n_s * n_d).sum(1) > np.cos(np.radians(normal_deg)))
+    cnt = int(pair.sum())
+    if cnt < 10:
+        return float("nan"), cnt
+    return float(torch.sqrt((r[pair] ** 2).mean())), cnt
 
 
 _NO_VIEW = "no inactive view"
@@ -261,6 +303,7 @@ class LoopCloser:
             level = slam._tracker.model_level(act)
             res = slam._tracker.track(act.depth, act.color, render, start, level=level)
         else:
+            act = None
             res = slam._track(frame, depth_f, color_f, render, start, exclude)
         if not res.ok:
             return None, f"registration failed ({res.reason})"
@@ -276,7 +319,7 @@ class LoopCloser:
             return None, "high photometric residual"
         if not s["min_eigenvalue"] >= cfg.min_eigenvalue:
             return None, "ill-conditioned"
-        return (res, render), ""
+        return (res, render, act), ""
 
     def _try(self, slam, frame, depth_f, color_f, pose, start, now, inactive, exclude, kind: str, keyframe: int):
         """(new pose, None) after an accepted closure, or (pose, reason it was not)."""
@@ -286,14 +329,22 @@ class LoopCloser:
                                   model_source=kind == "local" and cfg.local_registration == "model")
         if out is None:
             return pose, why
-        res, inactive_render = out
+        res, inactive_render, act = out
         T_new = np.asarray(res.T_wc, dtype=np.float64)
         H = T_new @ np.linalg.inv(pose)
         dt, dr = _correction(H)
         if kind == "local" and (dt > cfg.max_local_correction_m or dr > cfg.max_local_correction_deg):
             return pose, "local correction too large"
         smap = slam.map
-        if dt < cfg.min_correction_m and dr < cfg.min_correction_deg:
+        aligned = dt < cfg.min_correction_m and dr < cfg.min_correction_deg
+        if not aligned and act is not None and cfg.max_residual_ratio < 1.0:
+            # Does the correction bring the two models together? (H moves the active model.)
+            tc = slam.config.tracking
+            before, _ = alignment_rmse(act, inactive_render, np.eye(4), tc.dist_threshold_m, tc.normal_threshold_deg)
+            after, _ = alignment_rmse(act, inactive_render, H, tc.dist_threshold_m, tc.normal_threshold_deg)
+            if not after <= cfg.max_residual_ratio * before:
+                aligned = True  # the copies agree as well before as after: nothing to close
+        if aligned:
             # Aligned already: the old surface is simply taken back into the active model.
             seen = inactive_render.index[inactive_render.index >= 0]
             smap.t[seen] = now

@@ -231,3 +231,36 @@ def test_loop_closure_is_off_by_default():
     from surfels.config import SLAMConfig
 
     assert SLAMConfig().loop_closure.enabled is False
+
+
+def _plane_render(z: float, T_wc: np.ndarray):
+    """A MapRender of the plane z = ``z`` (world = camera frame at identity) seen from ``T_wc``
+    at 64x48, every pixel a surfel (world-frame vertices and normals)."""
+    from surfels.camera import Intrinsics
+    from surfels.records import MapRender
+
+    K = Intrinsics(64, 48, 50.0, 50.0, 32.0, 24.0)
+    v, u = np.mgrid[0:48, 0:64].astype(np.float64)
+    cam_z = z - T_wc[2, 3]
+    pc = np.stack([(u - K.cx) / K.fx * cam_z, (v - K.cy) / K.fy * cam_z, np.full_like(u, cam_z)], -1)
+    pw = pc @ T_wc[:3, :3].T + T_wc[:3, 3]
+    n = np.zeros_like(pw)
+    n[..., 2] = -1.0
+    t = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731
+    return MapRender(index=torch.arange(48 * 64).reshape(48, 64), depth=t(pc[..., 2]), color=torch.zeros(48, 64, 3),
+                     vertex=t(pw), normal=t(n), T_wc=T_wc, intrinsics=K)
+
+
+def test_alignment_rmse_measures_how_far_two_copies_lie_apart():
+    from surfels.loop_closure import alignment_rmse
+
+    T = np.eye(4)
+    active, inactive = _plane_render(2.01, T), _plane_render(2.0, T)  # a copy 1 cm behind the old wall
+    before, n = alignment_rmse(active, inactive, np.eye(4), 0.1, 30.0)
+    assert before == pytest.approx(0.01, abs=1e-4) and n > 1000
+    H = np.eye(4)
+    H[2, 3] = -0.01  # the correction that brings the copy back
+    after, _ = alignment_rmse(active, inactive, H, 0.1, 30.0)
+    assert after < 1e-4
+    H[2, 3] = -0.2  # beyond the association gate: no pairs
+    assert math.isnan(alignment_rmse(active, inactive, H, 0.1, 30.0)[0])
