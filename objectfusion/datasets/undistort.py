@@ -48,9 +48,12 @@ class Undistorter:
             raise ValueError(f"distortion needs 4, 5 or 8 coefficients (k1 k2 p1 p2 [k3 [k4 k5 k6]]), got {len(self.coeffs)}")
         M = np.array([[K.fx, 0.0, K.cx], [0.0, K.fy, K.cy], [0.0, 0.0, 1.0]])
         d = np.asarray(self.coeffs, dtype=np.float64)
-        # Float maps: nearest-neighbour lookup then rounds to the nearest source pixel (with
-        # OpenCV's fixed-point maps it would take the integer part, a half-pixel shift of depth).
-        self._map1, self._map2 = cv2.initUndistortRectifyMap(M, d, None, M, (K.width, K.height), cv2.CV_32FC1)
+        m1, m2 = cv2.initUndistortRectifyMap(M, d, None, M, (K.width, K.height), cv2.CV_32FC1)
+        # Fixed-point maps (about 2x faster remaps than float maps): bilinear ones for colour,
+        # and for depth ones rounded to the nearest source pixel (nninterpolation; plain
+        # fixed-point maps would take the integer part, a half-pixel shift of the depth).
+        self._color_maps = cv2.convertMaps(m1, m2, cv2.CV_16SC2)
+        self._depth_map = cv2.convertMaps(m1, m2, cv2.CV_16SC2, nninterpolation=True)[0]
 
     def __call__(self, color: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(colour HxWx3 uint8, depth HxW float32 metres, 0 = none) undistorted; pixels that map
@@ -58,6 +61,6 @@ class Undistorter:
         K = self.intrinsics
         if depth.shape != (K.height, K.width) or color.shape[:2] != depth.shape:
             raise ValueError(f"Undistorter: frames must be {K.width}x{K.height}, got colour {color.shape} and depth {depth.shape}")
-        c = cv2.remap(color, self._map1, self._map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        d = cv2.remap(depth, self._map1, self._map2, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        c = cv2.remap(color, *self._color_maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        d = cv2.remap(depth, self._depth_map, None, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         return c, d
