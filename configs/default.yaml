@@ -472,9 +472,10 @@ slam:
   # When closures are tried and what a registration must show to be accepted.
   loop_closure:
     # Try local and global loop closures at all. Off by default: on the synthetic loop with drift
-    # injected into the odometry (bench/bench_loop_closure.py) the closures it accepts do not yet
-    # lower the ATE (see the README), so the engine keeps its frame-to-model behaviour unless
-    # asked.
+    # injected into the odometry (bench/bench_loop_closure.py) no closure is accepted yet (the
+    # model-to-model registration stops at ~1 cm residual, short of the injected drift), so it
+    # does not lower the ATE there; on the TUM sample (40-frame active window) it applies nothing
+    # and costs ~7 % of the frame time.
     enabled: false
     # Local closure: register the live frame against the inactive model every this many frames (1
     # = every tracked frame, as ElasticFusion). Each try renders the inactive model (about a
@@ -537,6 +538,16 @@ slam:
     # A correction below both of these (metres, degrees) is no drift worth a deformation: the
     # inactive surfels in view are made active again (fusion merges into them) and the map stays.
     min_correction_deg: 0.2
+    # Model-to-model local closures: apply a correction only when it lowers the point-to-plane
+    # RMSE between the active and the inactive model prediction (same pixel-wise association
+    # before and after, surfels.loop_closure.alignment_rmse) to at most this fraction of what it
+    # was at the tracked pose. A real drift leaves the two copies of a place visibly apart and the
+    # correction brings them together; where they already agree (no drift to close) the
+    # registration's answer is its own noise, and applying it bends a correct map: on the TUM
+    # sample with a 40-frame active window four such corrections of 2-10 mm each moved the pose
+    # 1-9 mm away from the truth (12.46 -> 12.90 mm ATE). Such views are taken back into the
+    # active model instead (as an aligned view). 1 = no test.
+    max_residual_ratio: 0.7
     # A correction larger than either of these is not a local closure (the tracker's basin is ~the
     # 10 cm association gate); global closures may be larger.
     max_local_correction_m: 0.1

@@ -52,8 +52,10 @@ class LoopClosureConfig:
     """When closures are tried and what a registration must show to be accepted."""
 
     # Try local and global loop closures at all. Off by default: on the synthetic loop with drift
-    # injected into the odometry (bench/bench_loop_closure.py) the closures it accepts do not yet
-    # lower the ATE (see the README), so the engine keeps its frame-to-model behaviour unless asked.
+    # injected into the odometry (bench/bench_loop_closure.py) no closure is accepted yet (the
+    # model-to-model registration stops at ~1 cm residual, short of the injected drift), so it
+    # does not lower the ATE there; on the TUM sample (40-frame active window) it applies nothing
+    # and costs ~7 % of the frame time.
     enabled: bool = False
     # Local closure: register the live frame against the inactive model every this many frames
     # (1 = every tracked frame, as ElasticFusion). Each try renders the inactive model (about a
