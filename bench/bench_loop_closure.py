@@ -17,7 +17,19 @@ trajectory).
         [--active-window 40] [--drift-deg 0.15] [--drift-mm 1.0] [--threads 2]
     PYTHONPATH=$PWD .venv/bin/python bench/bench_loop_closure.py --scene tum [--data ../shared/data/tum_fr1_xyz_250]
 
-Measured (2-core shared CPU, loaded, torch threads 1; the issue's targets are NOT met):
+Measured with the model-to-model local closure and its residual test (2-core shared CPU, load
+average ~20-25, torch threads 1; TUM frames undistorted by the reader):
+
+- ``--scene tum --active-window 40``: ATE 12.46 mm without, 12.39 mm with loop closure; no
+  correction applied (4 views found aligned and reactivated), 0 false closures; local closure
+  187 ms on 30 % of frames, global check 336 ms on 12 %.
+- ``--scene synthetic --frames 160 --width 160 --height 120 --noise 0 --active-window 25
+  --drift-deg 0.03 --drift-mm 0.3``: ATE 10.26 mm both ways, **the 40 % target is not met**: the 12
+  local registrations at the loop's end (frames 136-158) stop at 1.2-1.35 cm RMSE with
+  corrections of 2-14 mm and are rejected ("little of the inactive view explained"); global
+  candidates fail as before.
+
+Before (live frame against the inactive model; TUM as recorded, not undistorted):
 
 - ``--scene synthetic --frames 160 --width 160 --height 120 --noise 0 --active-window 25
   --drift-deg 0.03 --drift-mm 0.3``: ATE 10.39 mm without and with loop closure (no closure
