@@ -221,8 +221,12 @@ slam:
     # previous one. Measured (bench/bench_noisy_tracking.py, where the MAD fell to the old 0.5 mm
     # floor against the model's 1.9 mm), position error with / without: noisy 'single' 320x240 max
     # 10.8 / 13.9 mm (mean 4.8 / 6.1), 'multi' 320x240 30 frames mean 3.0 / 7.6 mm, 'single'
-    # 640x480 mean 1.3 / 1.2 mm; TUM fr1/xyz 250 frames 12.34 / 12.34 mm ATE.
-    icp_sigma_noise_floor: true
+    # 640x480 mean 1.3 / 1.2 mm; TUM fr1/xyz 250 frames 12.34 / 12.34 mm ATE. Off by default: it
+    # costs a little elsewhere (bench_fast_rotation 'multi' 6.72 vs 6.37 mm, 'single' 13.64 vs
+    # 13.82 mm but 5 failed frames vs 0; exact noise-free frames track less tightly, the moving-
+    # box scene of tests/test_dynamic.py 4.3 vs < 3 mm), so turn it on for noisy input tracked at
+    # its own low resolution.
+    icp_sigma_noise_floor: false
     # Lower bound (intensity, [0, 1]) on the RGB residual scale used for normalisation.
     rgb_sigma_floor: 0.004
     # Photometric residuals larger than this (intensity, [0, 1]) are treated as outliers.

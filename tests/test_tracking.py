@@ -338,12 +338,12 @@ def test_frame_to_frame_odometry_rejects_unknown_method():
 def test_icp_scale_floor_follows_the_depth_noise_model():
     K = Intrinsics(320, 240, 262.0, 262.0, 160.0, 120.0)
     sigma_1m = 0.0012 + 0.0019 * (1.0 - 0.4) ** 2  # the noise model at 1 m (Nguyen et al. 2012)
-    on = FrameToModelTracker(K, TrackingConfig())
+    on = FrameToModelTracker(K, TrackingConfig(icp_sigma_noise_floor=True))
     assert on._icp_sigma_floor(0) == pytest.approx(sigma_1m)
     assert on._icp_sigma_floor(1) == pytest.approx(sigma_1m / 2)  # mean of 4 raw depths
     off = FrameToModelTracker(K, TrackingConfig(icp_sigma_noise_floor=False))
     assert off._icp_sigma_floor(0) == pytest.approx(0.0005)
-    plain = FrameToModelTracker(K, TrackingConfig(icp_depth_noise_weighting=False))
+    plain = FrameToModelTracker(K, TrackingConfig(icp_sigma_noise_floor=True, icp_depth_noise_weighting=False))
     assert plain._icp_sigma_floor(0) == pytest.approx(0.0005)
 
 
