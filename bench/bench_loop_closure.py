@@ -18,7 +18,9 @@ trajectory).
     PYTHONPATH=$PWD .venv/bin/python bench/bench_loop_closure.py --scene tum [--data ../shared/data/tum_fr1_xyz_250]
 
 Measured with the model-to-model local closure and its residual test (2-core shared CPU, load
-average ~20-25, torch threads 1; TUM frames undistorted by the reader):
+average ~20-25, torch threads 1; TUM frames undistorted by the reader; taken while
+``slam.tracking.icp_sigma_noise_floor`` was on, which is now off by default and changed the TUM
+sample's ATE by less than 0.01 mm):
 
 - ``--scene tum --active-window 40``: ATE 12.46 mm without, 12.39 mm with loop closure; no
   correction applied (4 views found aligned and reactivated), 0 false closures; local closure
