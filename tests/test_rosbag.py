@@ -66,7 +66,9 @@ def tum_bag_inputs(tum_sample):
 
 @pytest.fixture(scope="module")
 def folder_ds(tum_sample):
-    return open_dataset(tum_sample, DatasetConfig(max_frames=N))
+    # The recorded images, as the bags hold them (the folder reader would undistort them with
+    # camera.json's distortion; the bag reader gets no distortion from these CameraInfo messages).
+    return open_dataset(tum_sample, DatasetConfig(max_frames=N, undistort=False))
 
 
 def test_ros1_bag_with_float_depth_and_tf_reads_as_the_folder(tmp_path, tum_sample, tum_bag_inputs, folder_ds):
