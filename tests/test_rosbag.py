@@ -116,7 +116,7 @@ def test_bag_depth_first_stamping_and_selection(tmp_path, tum_sample, tum_bag_in
     bag = write_bag(tmp_path / "s.bag", frames, intr, poses=gt)
     by_color = open_dataset(bag, DatasetConfig(timestamp="color", start=2, stride=2))
     np.testing.assert_allclose(by_color.timestamps, [f.t_color for f in frames[2::2]], atol=1e-6)
-    folder = open_dataset(tum_sample, DatasetConfig(timestamp="color", start=2, stride=2, max_frames=3))
+    folder = open_dataset(tum_sample, DatasetConfig(timestamp="color", start=2, stride=2, max_frames=3, undistort=False))
     np.testing.assert_array_equal(by_color[1].depth, folder[1].depth)
 
 
