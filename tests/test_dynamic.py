@@ -101,6 +101,32 @@ def test_class_prior_mask_follows_the_configured_classes_and_the_objects_depth()
     assert ClassPriorMasker(ClassPriorConfig(enabled=False)).mask(depth, 0) is None
 
 
+def test_the_objects_depth_is_the_mode_its_box_contains_not_an_occluder_in_front():
+    # A seated person 2.0 m away behind a monitor at 1.3 m (which hides the lower 40 % of the
+    # person's box and runs on past its right and bottom sides), a wall at 2.6 m behind both (the
+    # TUM sample's case): the nearest depth mode is the monitor, the one the box contains is the
+    # person.
+    from objectfusion.dynamic import box_position
+    from surfels.camera import Intrinsics
+
+    depth = np.full((120, 160), 2.6, np.float32)
+    depth[20:90, 50:90] = 2.0
+    depth[62:120, 45:160] = 1.3
+    box = _Box(50, 20, 40, 70, "person")
+    cfg = ClassPriorConfig()
+    m = class_prior_mask([box], depth, cfg)
+    person = np.zeros_like(m)
+    person[20:62, 50:90] = True
+    assert np.array_equal(m, person)
+    K = Intrinsics(width=160, height=120, fx=100.0, fy=100.0, cx=80.0, cy=60.0)
+    p = box_position(box, depth, np.eye(4), K, cfg)
+    assert abs(p[2] - 2.0) < 1e-6
+    # without an occluder the nearest large mode is still the object (the person in front of a wall)
+    depth2 = np.full((120, 160), 2.6, np.float32)
+    depth2[20:90, 50:90] = 2.0
+    assert abs(box_position(box, depth2, np.eye(4), K, cfg)[2] - 2.0) < 1e-6
+
+
 def test_free_space_removal_deletes_the_stable_surfels_of_a_moved_object():
     fusion, map_cfg = FusionConfig(), MapConfig()
     K = INTR

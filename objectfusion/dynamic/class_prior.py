@@ -1,9 +1,13 @@
 """Class-prior dynamic mask: boxes of classes that move by nature, refined to the object's pixels.
 
 A box holds much background; masking it whole would throw away the static scene behind a person.
-So each box of a dynamic class is refined with depth: the object is the nearest large mode of the
-depths inside the box's central part (people and pets stand in front of what is behind them),
-and the mask is the box's pixels within ``depth_band_abs + depth_band_rel * z`` of that depth.
+So each box of a dynamic class is refined with depth: the mask is the box's pixels within
+``depth_band_abs + depth_band_rel * z`` of the object's depth. The object's depth is the large
+depth mode of the box's central part that the box *contains*: the detector boxed the object, so
+its depths fill the box but not the ring of pixels just outside it, while a static occluder in
+front of it (a monitor hiding a seated person's lower half) and the wall behind it run on past
+the box's sides. Each candidate mode is scored by its share of the box minus its share of that
+ring (both within ``object_window_m``); the nearest mode, the old rule, picked the monitor.
 
 Boxes come from the detector every few frames (and late, on a worker thread); between detections
 the last boxes of each class are kept for ``hold_frames`` frames, widened by ``grow_px`` per frame
@@ -35,6 +39,14 @@ class ClassPriorConfig:
     depth_band_rel: float = 0.05
     # The object's depth is read in the box's central part: this fraction of its width and height.
     core_fraction: float = 0.5
+    # A candidate depth of the object (a mode of the central part's depths, 5 cm bins) is scored
+    # by the share of the box minus the share of the ring around it (ring_fraction of the box's
+    # width and height on each side, inside the image) whose depth lies within this many metres
+    # of it: narrower than a person's depth (~0.3 m), so the wall a few decimetres behind a
+    # seated person is another mode.
+    object_window_m: float = 0.1
+    # Width of that ring, as a fraction of the box's width (sides) and height (top and bottom).
+    ring_fraction: float = 0.25
     # Boxes are kept this many frames after their detection (detections run every few frames).
     hold_frames: int = 10
     # A kept box grows by this many pixels per frame on every side (at the frame's resolution; a
@@ -63,6 +75,50 @@ class ClassPriorConfig:
     min_path_detections: int = 2
 
 
+def object_depth(depth: np.ndarray, x0: int, y0: int, x1: int, y1: int, config: ClassPriorConfig) -> float | None:
+    """The depth (metres) of the object boxed by pixel columns [x0, x1) and rows [y0, y1) of
+    ``depth`` (HxW float32 metres, 0 = none), or None when its central part has no depth.
+
+    Candidates are the modes of the central part's depths (5 cm bins holding at least a fifth of
+    the largest); each is scored by the share of the box's pixels minus the share of the ring's
+    pixels (``ring_fraction`` of the box around it, inside the image) within ``object_window_m``
+    of the bin; the best one's depth is the median of the central part's depths within that
+    window (the nearest of equal scores).
+    """
+    h, w = depth.shape
+    win = depth[y0:y1, x0:x1]
+    cw, ch = (x1 - x0) * config.core_fraction / 2, (y1 - y0) * config.core_fraction / 2
+    cx, cy = (x1 - x0) / 2, (y1 - y0) / 2
+    core = win[int(cy - ch): int(np.ceil(cy + ch)), int(cx - cw): int(np.ceil(cx + cw))]
+    z = core[core > 0]
+    if z.size == 0:
+        return None
+    step = 0.05
+    edges = z.min() + step * np.arange(int((z.max() - z.min()) / step) + 2)
+    hist, _ = np.histogram(z, bins=edges)
+    cand = np.flatnonzero(hist >= 0.2 * hist.max())
+    if cand.size == 1:
+        return float(np.median(z[(z >= edges[cand[0]]) & (z <= edges[cand[0] + 1])]))
+    gx, gy = max(2, int(round(config.ring_fraction * (x1 - x0)))), max(2, int(round(config.ring_fraction * (y1 - y0))))
+    X0, Y0, X1, Y1 = max(0, x0 - gx), max(0, y0 - gy), min(w, x1 + gx), min(h, y1 + gy)
+    big = depth[Y0:Y1, X0:X1]
+    ring = np.ones(big.shape, bool)
+    ring[y0 - Y0: y1 - Y0, x0 - X0: x1 - X0] = False
+    n_box, n_ring = win.size, int(ring.sum())
+    centre = 0.5 * (edges[cand] + edges[cand + 1])  # (K,) candidate depths
+    lo, hi = centre - config.object_window_m, centre + config.object_window_m
+    zb = np.sort(win[win > 0])
+    share_box = (np.searchsorted(zb, hi, "right") - np.searchsorted(zb, lo, "left")) / n_box
+    share_ring = np.zeros(len(cand))
+    if n_ring:
+        zr = big[ring]
+        zr = np.sort(zr[zr > 0])
+        share_ring = (np.searchsorted(zr, hi, "right") - np.searchsorted(zr, lo, "left")) / n_ring
+    k = int(np.argmax(share_box - share_ring))  # the first (nearest) of equal scores
+    near = z[(z >= lo[k]) & (z <= hi[k])]
+    return float(np.median(near))
+
+
 def class_prior_mask(boxes, depth: np.ndarray, config: ClassPriorConfig, grow: float = 0.0) -> np.ndarray:
     """HxW bool: pixels of the dynamic-class objects in ``boxes`` (objects with x_left, y_top, width,
     height in pixels of ``depth``, label and score; e.g. ``objectfusion.targets.boxes.Box``).
@@ -81,18 +137,10 @@ def class_prior_mask(boxes, depth: np.ndarray, config: ClassPriorConfig, grow: f
         y1 = int(min(h, np.ceil(b.y_top + b.height + grow)))
         if x1 <= x0 or y1 <= y0:
             continue
-        win = depth[y0:y1, x0:x1]
-        cw, ch = (x1 - x0) * config.core_fraction / 2, (y1 - y0) * config.core_fraction / 2
-        cx, cy = (x1 - x0) / 2, (y1 - y0) / 2
-        core = win[int(cy - ch): int(np.ceil(cy + ch)), int(cx - cw): int(np.ceil(cx + cw))]
-        z = core[core > 0]
-        if z.size == 0:
+        z_obj = object_depth(depth, x0, y0, x1, y1, config)
+        if z_obj is None:
             continue
-        # the nearest depth mode holding at least a fifth of the core (histogram in 5 cm bins)
-        bins = np.arange(z.min(), z.max() + 0.1, 0.05)
-        hist, edges = np.histogram(z, bins=bins) if len(bins) > 1 else (np.array([z.size]), np.array([z.min(), z.min() + 0.05]))
-        k = int(np.flatnonzero(hist >= 0.2 * hist.max())[0])
-        z_obj = float(np.median(z[(z >= edges[k]) & (z <= edges[k + 1])]))
+        win = depth[y0:y1, x0:x1]
         band = config.depth_band_abs + config.depth_band_rel * z_obj
         mask[y0:y1, x0:x1] |= (win > 0) & (np.abs(win - z_obj) <= band)
     return mask

@@ -2,8 +2,8 @@
 
 A dynamic target's pixels never enter the static map (they are masked), so its 3D position cannot
 come from labelled surfels as a static object's does. It comes from the detection frame's depth:
-the median of the object's pixels inside its box (the same depth refinement as the class-prior
-mask) back-projected and moved to the world with the frame's pose.
+the median of the object's pixels inside its box (at the depth the class-prior mask finds for it)
+back-projected and moved to the world with the frame's pose.
 
 One moving object is one path even when the target map splits it into several targets (a missed
 detection or a box that jumps drops the target; the next detection starts another): a detection
@@ -18,16 +18,30 @@ from __future__ import annotations
 import numpy as np
 
 from surfels.camera import Intrinsics
-from objectfusion.dynamic.class_prior import ClassPriorConfig, class_prior_mask
+from objectfusion.dynamic.class_prior import ClassPriorConfig, object_depth
 
 
 def box_position(box, depth: np.ndarray, T_wc: np.ndarray, intrinsics: Intrinsics, config: ClassPriorConfig) -> np.ndarray | None:
-    """World-frame (3,) position of the object in ``box`` (pixels of ``depth``), or None without depth."""
-    m = class_prior_mask([box], depth, config)
-    if not m.any():
+    """World-frame (3,) position of the object in ``box`` (pixels of ``depth``), or None without depth.
+
+    The median of the box's pixels within ``object_window_m`` of the object's depth
+    (:func:`objectfusion.dynamic.class_prior.object_depth`: the depth mode the box contains, not
+    an occluder in front nor the wall behind), back-projected and moved to the world.
+    """
+    h, w = depth.shape
+    x0, y0 = int(max(0, np.floor(box.x_left))), int(max(0, np.floor(box.y_top)))
+    x1, y1 = int(min(w, np.ceil(box.x_left + box.width))), int(min(h, np.ceil(box.y_top + box.height)))
+    if x1 <= x0 or y1 <= y0:
         return None
-    v, u = np.nonzero(m)
-    z = depth[v, u].astype(np.float64)
+    z_obj = object_depth(depth, x0, y0, x1, y1, config)
+    if z_obj is None:
+        return None
+    win = depth[y0:y1, x0:x1]
+    v, u = np.nonzero((win > 0) & (np.abs(win - z_obj) <= config.object_window_m))
+    if v.size == 0:
+        return None
+    z = win[v, u].astype(np.float64)
+    u, v = u + x0, v + y0
     p = np.stack([(u - intrinsics.cx) / intrinsics.fx * z, (v - intrinsics.cy) / intrinsics.fy * z, z], 1)
     c = np.median(p, axis=0)
     return np.asarray(T_wc[:3, :3] @ c + T_wc[:3, 3])
