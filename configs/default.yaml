@@ -332,6 +332,12 @@ slam:
     open_px: 2
     # The final mask is grown by this many pixels (mixed depth at its border).
     dilate_px: 2
+    # The re-solve without the masked pixels starts from the first pass's pose and iterates only
+    # this many of the finest tracked levels, with no rotation pre-alignment (the first pass
+    # already left out last frame's mask grown by track_grow_px, so it starts near the answer; the
+    # coarse levels and the pre-alignment cost as much again and move it by nothing the finest
+    # level does not). 0 = the whole schedule again from the motion model's guess.
+    resolve_levels: 1
     # The first tracking pass of a frame leaves out the previous frame's mask grown by this many
     # pixels (at the fusion resolution: a person crossing 1 m in front of the camera moves ~10
     # pixels per frame at 320x240).
@@ -982,6 +988,14 @@ dynamic:
   depth_band_rel: 0.05
   # The object's depth is read in the box's central part: this fraction of its width and height.
   core_fraction: 0.5
+  # A candidate depth of the object (a mode of the central part's depths, 5 cm bins) is scored by
+  # the share of the box minus the share of the ring around it (ring_fraction of the box's width
+  # and height on each side, inside the image) whose depth lies within this many metres of it:
+  # narrower than a person's depth (~0.3 m), so the wall a few decimetres behind a seated person
+  # is another mode.
+  object_window_m: 0.1
+  # Width of that ring, as a fraction of the box's width (sides) and height (top and bottom).
+  ring_fraction: 0.25
   # Boxes are kept this many frames after their detection (detections run every few frames).
   hold_frames: 10
   # A kept box grows by this many pixels per frame on every side (at the frame's resolution; a

@@ -22,7 +22,14 @@ evidence is geometric and per frame, at the fusion resolution, after a first tra
    it is dynamic once it has been a candidate for ``confirm_frames`` consecutive frames. Segment
    histories are carried from frame to frame per pixel (the camera moves a few pixels per frame;
    a small dilation bridges that), so no object identities are needed.
-4. An object that stops (the pulled chair) shows no motion for ``release_frames`` frames and is
+4. *Persistence*: a pixel whose reprojection into the previous frame lands on that frame's
+   dynamic region (before its border dilation) at the same depth (within the motion tolerance of
+   test 2) belongs to the region again, whatever tests 1 and 2 say now. A person who pauses, or
+   walks slowly away from the camera, shows little motion and, in front of a background the map
+   saw only around them (unstable surfels), sparse unexplained pixels: without this the region
+   fell apart within a few frames while they paused and their pixels were fused and pulled the
+   pose (walking preset, frames 157-175: 41 mm).
+5. An object that stops (the pulled chair) shows no motion for ``release_frames`` frames and is
    released: it is fused again and becomes part of the static map at its new place (the old
    place is cleaned by the free-space test, :mod:`surfels.free_space`).
 
@@ -99,6 +106,12 @@ class MotionMaskConfig:
     open_px: int = 2
     # The final mask is grown by this many pixels (mixed depth at its border).
     dilate_px: int = 2
+    # The re-solve without the masked pixels starts from the first pass's pose and iterates only
+    # this many of the finest tracked levels, with no rotation pre-alignment (the first pass
+    # already left out last frame's mask grown by track_grow_px, so it starts near the answer;
+    # the coarse levels and the pre-alignment cost as much again and move it by nothing the
+    # finest level does not). 0 = the whole schedule again from the motion model's guess.
+    resolve_levels: int = 1
     # The first tracking pass of a frame leaves out the previous frame's mask grown by this many
     # pixels (at the fusion resolution: a person crossing 1 m in front of the camera moves ~10
     # pixels per frame at 320x240).
@@ -137,6 +150,8 @@ class MotionMasker:
         self._since_motion = np.full((h, w), _NEVER, np.float32)
         self._streak = np.zeros((h, w), np.float32)
         self.mask = np.zeros((h, w), bool)
+        # the last mask before its border dilation (the pixels that persist, test 4)
+        self._core = np.zeros((h, w), bool)
         self.last: MotionEvidence | None = None
         # The mask is empty and no region can become a candidate without moving again: the next
         # frame needs the full test only for an unexplained region that moves (coarse check).
@@ -276,6 +291,7 @@ class MotionMasker:
             # candidates lose their history here).
             self._history.append((depth, np.asarray(T_wc, dtype=np.float64).copy()))
             self.mask = np.zeros((h, w), bool)
+            self._core = self.mask
             self.last = None
             if not self._idle:
                 self._since_motion.fill(_NEVER)
@@ -301,6 +317,15 @@ class MotionMasker:
         k_open = np.ones((2 * cfg.open_px + 1,) * 2, np.uint8)
         blob_px = cv2.morphologyEx(cv2.morphologyEx(front.view(np.uint8), cv2.MORPH_CLOSE, k3), cv2.MORPH_OPEN, k_open)
         blob_px = blob_px.view(bool) & has
+        if self._core.any() and self._history:
+            # Persistence (test 4): where last frame's region was, at its depth.
+            prev_depth, prev_pose = self._history[-1]
+            z_in_p, z_prev = self._sample(depth, self._ray_x, self._ray_y, np.linalg.inv(prev_pose) @ T_wc, self.intrinsics,
+                                          np.where(self._core, prev_depth, np.float32(0.0)))
+            still = has & (z_prev > 0) & (np.abs(z_prev - z_in_p) <= cfg.move_abs + cfg.move_rel * depth)
+            if exclude is not None:
+                still &= ~exclude
+            blob_px |= still
         nb, blobs = cv2.connectedComponents(blob_px.view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
         # Per-region reductions over the region pixels only (few in a static scene).
         inb = np.flatnonzero(blobs.ravel())
@@ -334,6 +359,7 @@ class MotionMasker:
                 (s_front >= cfg.front_fraction * np.maximum(s_known, 1.0)) | (s_dyn >= cfg.front_fraction / 2 * area))
             grow[0] = False
             mask |= grow[labels]
+        core = mask
         if cfg.dilate_px > 0 and mask.any():
             mask = cv2.dilate(mask.view(np.uint8), np.ones((2 * cfg.dilate_px + 1,) * 2, np.uint8)).view(bool) & has
 
@@ -345,6 +371,7 @@ class MotionMasker:
         self._idle = not mask.any() and bool((b_since > cfg.release_frames).all()) and not b_streak.any()
         self._history.append((depth, np.asarray(T_wc, dtype=np.float64).copy()))
         self.mask = mask
+        self._core = core
         self.last = MotionEvidence(front=front, moving=moving, segments=labels, mask=mask)
         return mask
 
@@ -353,7 +380,7 @@ class MotionMasker:
     def state_dict(self) -> dict:
         """The masker's history between frames: the ring buffer of depth maps ((n, H, W) float32)
         and poses ((n, 4, 4) T_wc), the per-pixel frames since motion and candidate streaks, and
-        the last mask (HxW arrays at this masker's intrinsics), and whether the coarse check may
+        the last mask and its undilated core (HxW arrays at this masker's intrinsics), and whether the coarse check may
         skip the next frame."""
         h, w = self.mask.shape
         return {
@@ -362,6 +389,7 @@ class MotionMasker:
             "since_motion": self._since_motion.copy(),
             "streak": self._streak.copy(),
             "mask": self.mask.copy(),
+            "core": self._core.copy(),
             "idle": bool(self._idle),
         }
 
@@ -382,5 +410,9 @@ class MotionMasker:
         self._since_motion = maps["since_motion"].astype(np.float32)
         self._streak = maps["streak"].astype(np.float32)
         self.mask = maps["mask"].astype(bool)
+        core = np.asarray(state.get("core", self.mask))  # checkpoints from before persistence: the mask
+        if core.shape != (h, w):
+            raise ValueError(f"motion mask state: core is {core.shape}, expected {(h, w)}")
+        self._core = core.astype(bool)
         self._idle = bool(state["idle"])
         self.last = None

@@ -112,6 +112,7 @@ class SurfelSLAM:
         self._initialised = False
         # Moving-object pixels (issue 12), at the fusion resolution.
         self._masker = MotionMasker(self.fuse_intrinsics, config.motion_mask) if config.motion_mask.enabled else None
+        self._retracker = None  # the re-solve's schedule (finest levels only), built when first needed
         self.dynamic_mask: np.ndarray | None = None
         """HxW bool at the fusion resolution: the last stepped frame's pixels left out of tracking and fusion."""
         self._monitor = TrackingMonitor(config.quality)
@@ -165,12 +166,13 @@ class SurfelSLAM:
         return predict_initial_pose(self._good_poses[-2:], self.config.tracking.init)
 
     def _track(self, frame: RGBDFrame, depth_f: np.ndarray, color_f: np.ndarray, render: MapRender, T_init: np.ndarray,
-               exclude: np.ndarray | None):
+               exclude: np.ndarray | None, tracker=None):
         """One tracking solve; ``exclude`` (HxW bool at the fusion resolution, or None): pixels
-        left out (their depth is treated as missing)."""
+        left out (their depth is treated as missing). tracker: None = the SLAM's own."""
+        tracker = self._tracker if tracker is None else tracker
         if self._track_level:
             d = depth_f if exclude is None else np.where(exclude, 0.0, depth_f).astype(np.float32)
-            return self._tracker.track(d, color_f, render, T_init, level=self._track_level)
+            return tracker.track(d, color_f, render, T_init, level=self._track_level)
         d = frame.depth
         if exclude is not None:
             f = 2**self._fuse_levels
@@ -178,7 +180,30 @@ class SurfelSLAM:
             full = np.zeros(d.shape, bool)
             full[: big.shape[0], : big.shape[1]] = big[: d.shape[0], : d.shape[1]]
             d = np.where(full, 0.0, d).astype(np.float32)
-        return self._tracker.track(d, frame.color, render, T_init)
+        return tracker.track(d, frame.color, render, T_init)
+
+    def _resolve(self, frame: RGBDFrame, depth_f: np.ndarray, color_f: np.ndarray, render: MapRender, init: np.ndarray,
+                 first, exclude: np.ndarray):
+        """Tracking solved again without the ``exclude`` pixels (the motion mask): from the first
+        pass's pose (``first``, when it succeeded) on the finest ``motion_mask.resolve_levels``
+        levels only, else the whole schedule from the motion model's ``init``. The jump
+        statistics are measured from ``init`` either way (the trust tests read them)."""
+        from surfels.tracking import FrameToModelTracker
+        from surfels.trajectory import rotation_angle_deg
+
+        n = self.config.motion_mask.resolve_levels
+        if n <= 0 or not first.ok:
+            return self._track(frame, depth_f, color_f, render, init, exclude)
+        if self._retracker is None:
+            tc = self._tracker.config  # the schedule for this camera's width
+            its = tuple(k if lvl < tc.finest_level + n else 0 for lvl, k in enumerate(tc.iterations))
+            self._retracker = FrameToModelTracker(self.intrinsics, replace(tc, iterations=its, rotation_prealign=False))
+        res = self._track(frame, depth_f, color_f, render, np.asarray(first.T_wc, dtype=np.float64), exclude, self._retracker)
+        if "translation_jump_m" in res.stats:
+            delta = np.linalg.inv(init) @ np.asarray(res.stats.get("T_wc_estimate", res.T_wc), dtype=np.float64)
+            res.stats["translation_jump_m"] = float(np.linalg.norm(delta[:3, 3]))
+            res.stats["rotation_jump_deg"] = rotation_angle_deg(delta[:3, :3])
+        return res
 
     def _motion_mask(self, meas, pose: np.ndarray, render: MapRender, prior: np.ndarray | None) -> np.ndarray:
         """The motion mask of a frame tracked at ``pose`` against ``render`` (surfels.motion_mask)."""
@@ -271,7 +296,7 @@ class SurfelSLAM:
                 if int(new.sum()) >= max(1, int(cfg.motion_mask.min_fraction * new.size)):
                     t = time.perf_counter()
                     excl = mask if prior is None else (mask | prior)
-                    res2 = self._track(frame, depth_f, color_f, render, init, excl)
+                    res2 = self._resolve(frame, depth_f, color_f, render, init, res, excl)
                     if res2.ok:
                         res = res2
                     stats["ms_dynamic"] += (time.perf_counter() - t) * 1e3
