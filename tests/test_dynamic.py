@@ -300,3 +300,42 @@ def test_a_box_over_the_dynamic_mask_is_a_moving_object():
     half = _Box(40, 20, 40, 60, "chair")  # core x 50..70 -> fusion 25..35, 5 of 10 columns moving
     assert over_moving_pixels(half, dyn, 0.5, 0.5, 0.5) and not over_moving_pixels(half, dyn, 0.5, 0.5, 0.6)
     assert not over_moving_pixels(chair, dyn, 0.5, 0.5, 0.0) and not over_moving_pixels(chair, None, 0.5, 0.5, 0.5)
+
+
+def test_a_region_that_stops_in_front_of_unmapped_space_stays_masked_until_released():
+    # A box 1.5 m away slides across a wall 3 m away, then stops where the map never saw the wall
+    # behind it (no stable model surface there): nothing explains it as unexplained or moving any
+    # more, yet it is the same object; it stays masked (persistence) until it has not moved for
+    # release_frames frames, then it is released (it stopped: it becomes part of the static map).
+    from surfels.motion_mask import MotionMaskConfig, MotionMasker
+
+    cfg = MotionMaskConfig()
+    masker = MotionMasker(INTR, cfg)
+    h, w = INTR.height, INTR.width
+    normal = np.zeros((h, w, 3), np.float32)
+    normal[..., 2] = -1.0
+    wall = np.full((h, w), 3.0, np.float32)
+    T = np.eye(4)
+    moves, stop_x = 8, 40 + 3 * 7
+    unmapped = wall.copy()
+    unmapped[35:75, stop_x - 5: stop_x + 35] = 0.0  # no stable surfel behind where it stops
+    covered = []
+    end = moves + cfg.history_frames + cfg.release_frames  # motion is measured history_frames back
+    for i in range(end + 4):
+        x = 40 + 3 * min(i, moves - 1)
+        depth = wall.copy()
+        depth[40:70, x: x + 25] = 1.5
+        model = wall if i < moves else unmapped
+        mask = masker.update(depth, normal, depth > 0, T, model, np.ones((h, w), bool), T, INTR)
+        box = np.zeros((h, w), bool)
+        box[40:70, x: x + 25] = True
+        covered.append(mask[box].mean())
+        assert not (mask & ~cv2_dilate(box, cfg.dilate_px)).any()
+    assert min(covered[cfg.confirm_frames: moves + cfg.release_frames - 1]) > 0.95  # masked while it pauses
+    assert max(covered[end:]) == 0.0  # released once it has not moved for release_frames
+
+
+def cv2_dilate(m: np.ndarray, r: int) -> np.ndarray:
+    import cv2
+
+    return cv2.dilate(m.view(np.uint8), np.ones((2 * r + 1,) * 2, np.uint8)).view(bool)
