@@ -27,8 +27,9 @@ evidence is geometric and per frame, at the fusion resolution, after a first tra
    test 2) belongs to the region again, whatever tests 1 and 2 say now. A person who pauses, or
    walks slowly away from the camera, shows little motion and, in front of a background the map
    saw only around them (unstable surfels), sparse unexplained pixels: without this the region
-   fell apart within a few frames while they paused and their pixels were fused and pulled the
-   pose (walking preset, frames 157-175: 41 mm).
+   fell apart within a few frames while they paused, and their pixels, fused, pulled the pose
+   (walking preset, seed 0: up to 41 mm error at frames 164-168 and 4 failed frames; with it,
+   at most 2.2 mm there).
 5. An object that stops (the pulled chair) shows no motion for ``release_frames`` frames and is
    released: it is fused again and becomes part of the static map at its new place (the old
    place is cleaned by the free-space test, :mod:`surfels.free_space`).
