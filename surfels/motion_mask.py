@@ -23,8 +23,11 @@ evidence is geometric and per frame, at the fusion resolution, after a first tra
    histories are carried from frame to frame per pixel (the camera moves a few pixels per frame;
    a small dilation bridges that), so no object identities are needed.
 4. *Persistence*: a pixel whose reprojection into the previous frame lands on that frame's
-   dynamic region (before its border dilation) at the same depth (within the motion tolerance of
-   test 2) belongs to the region again, whatever tests 1 and 2 say now. A person who pauses, or
+   dynamic regions (their unexplained pixels, before segment growth and border dilation) at the
+   same depth (within the motion tolerance of test 2) belongs to a region again, whatever tests
+   1 and 2 say now, unless the stable map explains it (a model surface within the tolerance of
+   test 1 along its ray: the floor or table a region may have taken in by mistake, which would
+   otherwise persist and grow). A person who pauses, or
    walks slowly away from the camera, shows little motion and, in front of a background the map
    saw only around them (unstable surfels), sparse unexplained pixels: without this the region
    fell apart within a few frames while they paused, and their pixels, fused, pulled the pose
@@ -202,18 +205,22 @@ class MotionMasker:
         return n, labels, np.bincount(labels.ravel(), minlength=n)
 
     def _evidence(self, z: np.ndarray, rx: np.ndarray, ry: np.ndarray, model, old,
-                  moving_too: bool) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+                  moving_too: bool, explained_too: bool = False):
         """(front, moving or None, known) of live depths ``z`` along rays (rx, ry) (see the module
-        docstring, tests 1 and 2); model / old: (depth, T from this camera, intrinsics) or None."""
+        docstring, tests 1 and 2); model / old: (depth, T from this camera, intrinsics) or None.
+        explained_too: also return the pixels the stable model explains (a 4th map)."""
         cfg = self.config
         has = z > 0
         tol_front = cfg.front_abs + cfg.front_rel * z
         front = np.zeros(z.shape, bool)
         known = np.zeros(z.shape, bool)  # a stable model surface to compare with
+        explained = np.zeros(z.shape, bool)
         if model is not None:
             z_in_m, z_model = self._sample(z, rx, ry, model[1], model[2], model[0])
             known = has & (z_model > 0)
             front = known & (z_model - z_in_m > tol_front)
+            if explained_too:
+                explained = known & (np.abs(z_model - z_in_m) <= tol_front)
         moving = np.zeros(z.shape, bool) if moving_too else None
         if old is not None:
             z_in_o, z_old = self._sample(z, rx, ry, old[1], old[2], old[0])
@@ -222,6 +229,8 @@ class MotionMasker:
                 moving = seen & (np.abs(z_old - z_in_o) > cfg.move_abs + cfg.move_rel * z)
             # appeared in front of what the older frame measured along the same ray
             front |= seen & (z_old - z_in_o > tol_front)
+        if explained_too:
+            return front, moving, known, explained
         return front, moving, known
 
     def _may_hold_a_region(self, depth: np.ndarray, model, old, exclude: np.ndarray | None, min_px: int,
@@ -302,7 +311,8 @@ class MotionMasker:
             return self.mask
 
         has = depth > 0
-        front, moving, known = self._evidence(depth, self._ray_x, self._ray_y, model, old, moving_too=True)
+        front, moving, known, explained = self._evidence(depth, self._ray_x, self._ray_y, model, old, moving_too=True,
+                                                         explained_too=True)
         if exclude is not None:
             front &= ~exclude
             moving &= ~exclude
@@ -323,7 +333,7 @@ class MotionMasker:
             prev_depth, prev_pose = self._history[-1]
             z_in_p, z_prev = self._sample(depth, self._ray_x, self._ray_y, np.linalg.inv(prev_pose) @ T_wc, self.intrinsics,
                                           np.where(self._core, prev_depth, np.float32(0.0)))
-            still = has & (z_prev > 0) & (np.abs(z_prev - z_in_p) <= cfg.move_abs + cfg.move_rel * depth)
+            still = has & (z_prev > 0) & (np.abs(z_prev - z_in_p) <= cfg.move_abs + cfg.move_rel * depth) & ~explained
             if exclude is not None:
                 still &= ~exclude
             blob_px |= still
@@ -345,6 +355,7 @@ class MotionMasker:
         b_streak = np.where(candidate, b_streak + 1.0, 0.0)
         dynamic = candidate & (b_streak >= cfg.confirm_frames)
         mask = dynamic[blobs] if dynamic.any() else np.zeros((h, w), bool)
+        core = mask.copy()  # what persists (test 4): the regions' own pixels, not the segments they grow into
 
         # Growth: the smooth segments that a dynamic region mostly explains (where the map is
         # known there) join it, so the parts of a moving object that happen to lie close to the
@@ -360,7 +371,6 @@ class MotionMasker:
                 (s_front >= cfg.front_fraction * np.maximum(s_known, 1.0)) | (s_dyn >= cfg.front_fraction / 2 * area))
             grow[0] = False
             mask |= grow[labels]
-        core = mask
         if cfg.dilate_px > 0 and mask.any():
             mask = cv2.dilate(mask.view(np.uint8), np.ones((2 * cfg.dilate_px + 1,) * 2, np.uint8)).view(bool) & has
 
