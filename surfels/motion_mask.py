@@ -22,7 +22,18 @@ evidence is geometric and per frame, at the fusion resolution, after a first tra
    it is dynamic once it has been a candidate for ``confirm_frames`` consecutive frames. Segment
    histories are carried from frame to frame per pixel (the camera moves a few pixels per frame;
    a small dilation bridges that), so no object identities are needed.
-4. An object that stops (the pulled chair) shows no motion for ``release_frames`` frames and is
+4. *Persistence*: a pixel whose reprojection into the previous frame lands on that frame's
+   dynamic regions (their unexplained pixels, before segment growth and border dilation) at the
+   same depth (within the motion tolerance of test 2) belongs to a region again, whatever tests
+   1 and 2 say now, unless the stable map explains it (a model surface within the tolerance of
+   test 1 along its ray: the floor or table a region may have taken in by mistake, which would
+   otherwise persist and grow). A person who pauses, or
+   walks slowly away from the camera, shows little motion and, in front of a background the map
+   saw only around them (unstable surfels), sparse unexplained pixels: without this the region
+   fell apart within a few frames while they paused, and their pixels, fused, pulled the pose
+   (walking preset, seed 0: up to 41 mm error at frames 164-168 and 4 failed frames; with it,
+   at most 2.2 mm there).
+5. An object that stops (the pulled chair) shows no motion for ``release_frames`` frames and is
    released: it is fused again and becomes part of the static map at its new place (the old
    place is cleaned by the free-space test, :mod:`surfels.free_space`).
 
@@ -99,6 +110,12 @@ class MotionMaskConfig:
     open_px: int = 2
     # The final mask is grown by this many pixels (mixed depth at its border).
     dilate_px: int = 2
+    # The re-solve without the masked pixels starts from the first pass's pose and iterates only
+    # this many of the finest tracked levels, with no rotation pre-alignment (the first pass
+    # already left out last frame's mask grown by track_grow_px, so it starts near the answer;
+    # the coarse levels and the pre-alignment cost as much again and move it by nothing the
+    # finest level does not). 0 = the whole schedule again from the motion model's guess.
+    resolve_levels: int = 1
     # The first tracking pass of a frame leaves out the previous frame's mask grown by this many
     # pixels (at the fusion resolution: a person crossing 1 m in front of the camera moves ~10
     # pixels per frame at 320x240).
@@ -137,6 +154,8 @@ class MotionMasker:
         self._since_motion = np.full((h, w), _NEVER, np.float32)
         self._streak = np.zeros((h, w), np.float32)
         self.mask = np.zeros((h, w), bool)
+        # the last mask before its border dilation (the pixels that persist, test 4)
+        self._core = np.zeros((h, w), bool)
         self.last: MotionEvidence | None = None
         # The mask is empty and no region can become a candidate without moving again: the next
         # frame needs the full test only for an unexplained region that moves (coarse check).
@@ -186,18 +205,22 @@ class MotionMasker:
         return n, labels, np.bincount(labels.ravel(), minlength=n)
 
     def _evidence(self, z: np.ndarray, rx: np.ndarray, ry: np.ndarray, model, old,
-                  moving_too: bool) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+                  moving_too: bool, explained_too: bool = False):
         """(front, moving or None, known) of live depths ``z`` along rays (rx, ry) (see the module
-        docstring, tests 1 and 2); model / old: (depth, T from this camera, intrinsics) or None."""
+        docstring, tests 1 and 2); model / old: (depth, T from this camera, intrinsics) or None.
+        explained_too: also return the pixels the stable model explains (a 4th map)."""
         cfg = self.config
         has = z > 0
         tol_front = cfg.front_abs + cfg.front_rel * z
         front = np.zeros(z.shape, bool)
         known = np.zeros(z.shape, bool)  # a stable model surface to compare with
+        explained = np.zeros(z.shape, bool)
         if model is not None:
             z_in_m, z_model = self._sample(z, rx, ry, model[1], model[2], model[0])
             known = has & (z_model > 0)
             front = known & (z_model - z_in_m > tol_front)
+            if explained_too:
+                explained = known & (np.abs(z_model - z_in_m) <= tol_front)
         moving = np.zeros(z.shape, bool) if moving_too else None
         if old is not None:
             z_in_o, z_old = self._sample(z, rx, ry, old[1], old[2], old[0])
@@ -206,6 +229,8 @@ class MotionMasker:
                 moving = seen & (np.abs(z_old - z_in_o) > cfg.move_abs + cfg.move_rel * z)
             # appeared in front of what the older frame measured along the same ray
             front |= seen & (z_old - z_in_o > tol_front)
+        if explained_too:
+            return front, moving, known, explained
         return front, moving, known
 
     def _may_hold_a_region(self, depth: np.ndarray, model, old, exclude: np.ndarray | None, min_px: int,
@@ -276,6 +301,7 @@ class MotionMasker:
             # candidates lose their history here).
             self._history.append((depth, np.asarray(T_wc, dtype=np.float64).copy()))
             self.mask = np.zeros((h, w), bool)
+            self._core = self.mask
             self.last = None
             if not self._idle:
                 self._since_motion.fill(_NEVER)
@@ -285,7 +311,8 @@ class MotionMasker:
             return self.mask
 
         has = depth > 0
-        front, moving, known = self._evidence(depth, self._ray_x, self._ray_y, model, old, moving_too=True)
+        front, moving, known, explained = self._evidence(depth, self._ray_x, self._ray_y, model, old, moving_too=True,
+                                                         explained_too=True)
         if exclude is not None:
             front &= ~exclude
             moving &= ~exclude
@@ -301,6 +328,15 @@ class MotionMasker:
         k_open = np.ones((2 * cfg.open_px + 1,) * 2, np.uint8)
         blob_px = cv2.morphologyEx(cv2.morphologyEx(front.view(np.uint8), cv2.MORPH_CLOSE, k3), cv2.MORPH_OPEN, k_open)
         blob_px = blob_px.view(bool) & has
+        if self._core.any() and self._history:
+            # Persistence (test 4): where last frame's region was, at its depth.
+            prev_depth, prev_pose = self._history[-1]
+            z_in_p, z_prev = self._sample(depth, self._ray_x, self._ray_y, np.linalg.inv(prev_pose) @ T_wc, self.intrinsics,
+                                          np.where(self._core, prev_depth, np.float32(0.0)))
+            still = has & (z_prev > 0) & (np.abs(z_prev - z_in_p) <= cfg.move_abs + cfg.move_rel * depth) & ~explained
+            if exclude is not None:
+                still &= ~exclude
+            blob_px |= still
         nb, blobs = cv2.connectedComponents(blob_px.view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
         # Per-region reductions over the region pixels only (few in a static scene).
         inb = np.flatnonzero(blobs.ravel())
@@ -319,6 +355,7 @@ class MotionMasker:
         b_streak = np.where(candidate, b_streak + 1.0, 0.0)
         dynamic = candidate & (b_streak >= cfg.confirm_frames)
         mask = dynamic[blobs] if dynamic.any() else np.zeros((h, w), bool)
+        core = mask.copy()  # what persists (test 4): the regions' own pixels, not the segments they grow into
 
         # Growth: the smooth segments that a dynamic region mostly explains (where the map is
         # known there) join it, so the parts of a moving object that happen to lie close to the
@@ -345,6 +382,7 @@ class MotionMasker:
         self._idle = not mask.any() and bool((b_since > cfg.release_frames).all()) and not b_streak.any()
         self._history.append((depth, np.asarray(T_wc, dtype=np.float64).copy()))
         self.mask = mask
+        self._core = core
         self.last = MotionEvidence(front=front, moving=moving, segments=labels, mask=mask)
         return mask
 
@@ -353,7 +391,7 @@ class MotionMasker:
     def state_dict(self) -> dict:
         """The masker's history between frames: the ring buffer of depth maps ((n, H, W) float32)
         and poses ((n, 4, 4) T_wc), the per-pixel frames since motion and candidate streaks, and
-        the last mask (HxW arrays at this masker's intrinsics), and whether the coarse check may
+        the last mask and its undilated core (HxW arrays at this masker's intrinsics), and whether the coarse check may
         skip the next frame."""
         h, w = self.mask.shape
         return {
@@ -362,6 +400,7 @@ class MotionMasker:
             "since_motion": self._since_motion.copy(),
             "streak": self._streak.copy(),
             "mask": self.mask.copy(),
+            "core": self._core.copy(),
             "idle": bool(self._idle),
         }
 
@@ -382,5 +421,9 @@ class MotionMasker:
         self._since_motion = maps["since_motion"].astype(np.float32)
         self._streak = maps["streak"].astype(np.float32)
         self.mask = maps["mask"].astype(bool)
+        core = np.asarray(state.get("core", self.mask))  # checkpoints from before persistence: the mask
+        if core.shape != (h, w):
+            raise ValueError(f"motion mask state: core is {core.shape}, expected {(h, w)}")
+        self._core = core.astype(bool)
         self._idle = bool(state["idle"])
         self.last = None

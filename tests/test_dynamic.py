@@ -101,6 +101,32 @@ def test_class_prior_mask_follows_the_configured_classes_and_the_objects_depth()
     assert ClassPriorMasker(ClassPriorConfig(enabled=False)).mask(depth, 0) is None
 
 
+def test_the_objects_depth_is_the_mode_its_box_contains_not_an_occluder_in_front():
+    # A seated person 2.0 m away behind a monitor at 1.3 m (which hides the lower 40 % of the
+    # person's box and runs on past its right and bottom sides), a wall at 2.6 m behind both (the
+    # TUM sample's case): the nearest depth mode is the monitor, the one the box contains is the
+    # person.
+    from objectfusion.dynamic import box_position
+    from surfels.camera import Intrinsics
+
+    depth = np.full((120, 160), 2.6, np.float32)
+    depth[20:90, 50:90] = 2.0
+    depth[62:120, 45:160] = 1.3
+    box = _Box(50, 20, 40, 70, "person")
+    cfg = ClassPriorConfig()
+    m = class_prior_mask([box], depth, cfg)
+    person = np.zeros_like(m)
+    person[20:62, 50:90] = True
+    assert np.array_equal(m, person)
+    K = Intrinsics(width=160, height=120, fx=100.0, fy=100.0, cx=80.0, cy=60.0)
+    p = box_position(box, depth, np.eye(4), K, cfg)
+    assert abs(p[2] - 2.0) < 1e-6
+    # without an occluder the nearest large mode is still the object (the person in front of a wall)
+    depth2 = np.full((120, 160), 2.6, np.float32)
+    depth2[20:90, 50:90] = 2.0
+    assert abs(box_position(box, depth2, np.eye(4), K, cfg)[2] - 2.0) < 1e-6
+
+
 def test_free_space_removal_deletes_the_stable_surfels_of_a_moved_object():
     fusion, map_cfg = FusionConfig(), MapConfig()
     K = INTR
@@ -274,3 +300,42 @@ def test_a_box_over_the_dynamic_mask_is_a_moving_object():
     half = _Box(40, 20, 40, 60, "chair")  # core x 50..70 -> fusion 25..35, 5 of 10 columns moving
     assert over_moving_pixels(half, dyn, 0.5, 0.5, 0.5) and not over_moving_pixels(half, dyn, 0.5, 0.5, 0.6)
     assert not over_moving_pixels(chair, dyn, 0.5, 0.5, 0.0) and not over_moving_pixels(chair, None, 0.5, 0.5, 0.5)
+
+
+def test_a_region_that_stops_in_front_of_unmapped_space_stays_masked_until_released():
+    # A box 1.5 m away slides across a wall 3 m away, then stops where the map never saw the wall
+    # behind it (no stable model surface there): nothing explains it as unexplained or moving any
+    # more, yet it is the same object; it stays masked (persistence) until it has not moved for
+    # release_frames frames, then it is released (it stopped: it becomes part of the static map).
+    from surfels.motion_mask import MotionMaskConfig, MotionMasker
+
+    cfg = MotionMaskConfig()
+    masker = MotionMasker(INTR, cfg)
+    h, w = INTR.height, INTR.width
+    normal = np.zeros((h, w, 3), np.float32)
+    normal[..., 2] = -1.0
+    wall = np.full((h, w), 3.0, np.float32)
+    T = np.eye(4)
+    moves, stop_x = 8, 40 + 3 * 7
+    unmapped = wall.copy()
+    unmapped[35:75, stop_x - 5: stop_x + 35] = 0.0  # no stable surfel behind where it stops
+    covered = []
+    end = moves + cfg.history_frames + cfg.release_frames  # motion is measured history_frames back
+    for i in range(end + 4):
+        x = 40 + 3 * min(i, moves - 1)
+        depth = wall.copy()
+        depth[40:70, x: x + 25] = 1.5
+        model = wall if i < moves else unmapped
+        mask = masker.update(depth, normal, depth > 0, T, model, np.ones((h, w), bool), T, INTR)
+        box = np.zeros((h, w), bool)
+        box[40:70, x: x + 25] = True
+        covered.append(mask[box].mean())
+        assert not (mask & ~cv2_dilate(box, cfg.dilate_px)).any()
+    assert min(covered[cfg.confirm_frames: moves + cfg.release_frames - 1]) > 0.95  # masked while it pauses
+    assert max(covered[end:]) == 0.0  # released once it has not moved for release_frames
+
+
+def cv2_dilate(m: np.ndarray, r: int) -> np.ndarray:
+    import cv2
+
+    return cv2.dilate(m.view(np.uint8), np.ones((2 * r + 1,) * 2, np.uint8)).view(bool)
