@@ -51,6 +51,11 @@ from objectfusion.targets.target_map import (GlobalTargetMap, box_from_state, bo
 _WORKER_COUNTERS = ("submitted", "dropped_busy")
 
 
+def _core_box(g) -> tuple[np.ndarray, np.ndarray]:
+    """(centre (3,), extent (3,)) world metres of a TargetGeometry's trimmed box."""
+    return 0.5 * (g.core_min + g.core_max), g.core_max - g.core_min
+
+
 @dataclass
 class ProcessedFrame:
     """The result of one frame that went through detection, target fusion and labelling.
@@ -232,11 +237,15 @@ class ObjectFusionPipeline:
         positions = surfel_positions(surfel_map)
         # Targets take their 3D extent from all their labelled surfels, not just this view's.
         alive = {t.id for t in self.targets.targets}
-        for g in map_target_geometries(state, positions, self.config.segmentation.min_probability,
-                                       component_voxel=self._component_voxel()):
+        voxel, p_min = self._component_voxel(), self.config.segmentation.min_probability
+        # the one-piece box for the merge test only, or for association (projection) too
+        split = voxel is not None and not self.config.targets.geometry_component_in_association
+        merge_boxes = {g.target_id: _core_box(g) for g in map_target_geometries(state, positions, p_min, component_voxel=voxel)} if split else {}
+        for g in map_target_geometries(state, positions, p_min, component_voxel=None if split else voxel):
             if g.target_id in alive:
                 # the trimmed box: stray surfels would swell the projected box and the merge test
-                self.targets.set_geometry(g.target_id, 0.5 * (g.core_min + g.core_max), g.core_max - g.core_min, g.n_surfels)
+                c, e = _core_box(g)
+                self.targets.set_geometry(g.target_id, c, e, g.n_surfels, merge_box=merge_boxes.get(g.target_id) if split else None)
         # One object, one target: overlapping targets of compatible classes become one, and their
         # surfels carry the surviving id.
         merged = self.targets.merge_overlapping()

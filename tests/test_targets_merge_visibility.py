@@ -170,3 +170,63 @@ def test_pieces_of_one_object_merge_two_of_a_kind_side_by_side_do_not():
     m.set_geometry(1, [-1.24, -0.77, 2.575], [0.12, 0.6, 0.73], 300)
     m.set_geometry(2, [-1.06, -0.65, 2.465], [0.42, 0.26, 0.39], 530)
     assert m.merge_overlapping() == {}
+
+
+def targets_seen_apart(cls, cid, **cfg) -> GlobalTargetMap:
+    """Two targets of one class, created in different frames and never confirmed in the same one
+    (target 1 detected in frames 0 and 2, target 2 in frame 1)."""
+    m = GlobalTargetMap(TargetMapConfig(min_confirmations=0, **cfg))
+    depth = card_scene(INTR, T)
+    m.update([det((100, 100, 60, 60), 0.6, cls, cid)], depth, T, INTR, 0)
+    m.update([det((400, 300, 60, 60), 0.6, cls, cid)], depth, T, INTR, 1)
+    m.update([det((100, 100, 60, 60), 0.6, cls, cid)], depth, T, INTR, 2)
+    assert [t.id for t in m.targets] == [1, 2]
+    return m
+
+
+def test_targets_never_confirmed_together_merge_when_their_boxes_overlap():
+    """The chair back / seat pieces of the test above (IoU 0.11, 21% of the seat's box inside the
+    back's: neither the IoU nor the fragment rule merges them), now seen apart (each confirmed
+    by a box in frames where the other was not): one chair. The same boxes confirmed in one frame
+    (``two_targets``) are two objects; seen apart but 1 m apart, or with the rule off: no merge."""
+    back, seat = ([-1.24, -0.77, 2.575], [0.12, 0.6, 0.73]), ([-1.06, -0.65, 2.465], [0.42, 0.26, 0.39])
+    m = targets_seen_apart("chair", 56)
+    assert m.target(1).together == [] and m.target(2).together == []
+    m.set_geometry(1, *back, 300)
+    m.set_geometry(2, *seat, 530)
+    assert m.merge_overlapping() == {2: 1}
+    assert m.target(1).n_confirmations == 2  # its own re-detection + the other's creating box
+    m = two_targets("chair", 56, "chair", 56)
+    assert m.target(1).together == [2] and m.target(2).together == [1]
+    m.set_geometry(1, *back, 300)
+    m.set_geometry(2, *seat, 530)
+    assert m.merge_overlapping() == {}
+    m = targets_seen_apart("chair", 56)
+    m.set_geometry(1, [0.0, 0.0, 2.0], [0.5, 0.5, 0.9], 900)
+    m.set_geometry(2, [1.0, 0.0, 2.0], [0.5, 0.5, 0.9], 900)
+    assert m.merge_overlapping() == {}
+    m = targets_seen_apart("chair", 56, merge_exclusive=False)
+    m.set_geometry(1, *back, 300)
+    m.set_geometry(2, *seat, 530)
+    assert m.merge_overlapping() == {}
+    # incompatible classes seen apart at the same place (a person on a chair) stay apart
+    m = GlobalTargetMap(TargetMapConfig(min_confirmations=0))
+    depth = card_scene(INTR, T)
+    m.update([det((100, 100, 60, 60), 0.6, "person", 0)], depth, T, INTR, 0)
+    m.update([det((400, 300, 60, 60), 0.6, "chair", 56)], depth, T, INTR, 1)
+    m.set_geometry(1, [0.0, 0.0, 2.0], [0.6, 1.5, 0.6], 900)
+    m.set_geometry(2, [0.0, 0.3, 2.0], [0.6, 1.0, 0.6], 700)
+    assert m.merge_overlapping() == {}
+
+
+def test_merge_uses_the_merge_box_when_given():
+    """Projection boxes 1 m apart, merge boxes (one-piece) at the same place: merged; and the
+    other way round: not merged."""
+    m = targets_seen_apart("tv", 62, merge_exclusive=False)
+    m.set_geometry(1, [0.0, 0.0, 1.5], [0.5, 0.4, 0.1], 500, merge_box=([0.0, 0.0, 1.5], [0.5, 0.4, 0.1]))
+    m.set_geometry(2, [1.0, 0.0, 1.5], [0.5, 0.4, 0.1], 400, merge_box=([0.02, 0.0, 1.5], [0.5, 0.4, 0.1]))
+    assert m.merge_overlapping() == {2: 1}
+    m = targets_seen_apart("tv", 62, merge_exclusive=False)
+    m.set_geometry(1, [0.0, 0.0, 1.5], [0.5, 0.4, 0.1], 500, merge_box=([0.0, 0.0, 1.5], [0.5, 0.4, 0.1]))
+    m.set_geometry(2, [0.02, 0.0, 1.5], [0.5, 0.4, 0.1], 400, merge_box=([1.0, 0.0, 1.5], [0.5, 0.4, 0.1]))
+    assert m.merge_overlapping() == {}

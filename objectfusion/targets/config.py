@@ -123,6 +123,15 @@ class TargetMapConfig:
     # scenes the merged targets cost fused F (bench/bench_generalisation.py: project multi seed 0
     # 0.966 -> 0.946, potted plant IoU 0.63 -> 0.51; evaluation walkby 9001 0.819 -> 0.754).
     piece_max_growth: float = -1.0
+    # Two compatible targets whose 3D boxes overlap are also merged when at least
+    # ``exclusive_min_contained`` of the smaller box lies inside the other and they were never
+    # both confirmed by CNN boxes in one processed frame: a detector sees two objects as two boxes
+    # in the same frame (two chairs at a table, two books side by side), while one object that
+    # became two targets (its box matched neither the target's projection nor, later, each
+    # other) is confirmed by one box at a time, now as the one target, now as the other.
+    merge_exclusive: bool = True
+    # Unitless, (0, 1]: fraction of the smaller 3D box inside the other for ``merge_exclusive``.
+    exclusive_min_contained: float = 0.1
     # A target's 3D box (association, merge, objects.json) comes from the largest connected piece
     # of its labelled surfels: voxels of this size in metres, touching voxels (26-neighbourhood)
     # connected, so gaps under about one voxel are bridged (objectfusion/labelling/
@@ -130,6 +139,10 @@ class TargetMapConfig:
     # longer swell the box: TUM sample, a chair box 3.6 m wide. 5 cm: about the largest gap inside
     # one object (a monitor's screen and stand) at the map's surfel spacing. <= 0 disables.
     geometry_component_voxel: float = 0.05
+    # Where the one-piece box is used: true, for association (the target's projected 3D box),
+    # merge and objects.json; false, for merge and objects.json only, association projecting the
+    # trimmed box of all the target's labelled surfels.
+    geometry_component_in_association: bool = True
     # objects.json lists a target only when at least this many surfels carry it: one or two
     # labelled surfels are a labelling accident, not an object. Count.
     min_object_surfels: int = 20

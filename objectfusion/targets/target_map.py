@@ -124,6 +124,14 @@ class Target:
     class_evidence: np.ndarray | None = None
     n_views: int = 0
     seen_rate: float = 0.0
+    # the box the merge test uses (world centre (3,), full extent (3,), metres) when it differs
+    # from center_w / extent: the largest connected piece of the target's surfels
+    # (``geometry_component_in_association`` false); None: center_w / extent
+    merge_center_w: np.ndarray | None = None
+    merge_extent: np.ndarray | None = None
+    # ids of the targets that were confirmed by CNN boxes in the same processed frame as this
+    # one, sorted: two objects, not one object seen as two targets (``merge_exclusive``)
+    together: list = field(default_factory=list)
 
     def class_distribution(self) -> dict[str, float]:
         """The fused class distribution as {class name: probability}, classes with evidence only
@@ -212,22 +220,24 @@ class GlobalTargetMap:
     def __len__(self) -> int:
         return len(self._targets)
 
-    def set_geometry(self, target_id: int, center_w: np.ndarray, extent: np.ndarray | None, n_surfels: int) -> None:
+    def set_geometry(self, target_id: int, center_w: np.ndarray, extent: np.ndarray | None, n_surfels: int,
+                     merge_box: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """Give a target the 3D geometry found by the labelling stage: world centre (3,) metres,
         full extent (3,) metres of its world-axis-aligned box (or None), and its surfel count.
-        Later projections of the target (step 1) use the 3D box."""
+        Later projections of the target (step 1) use the 3D box. merge_box: (centre (3,), extent
+        (3,)) metres, the box the merge test uses instead (None: the same box)."""
         t = self.target(target_id)
-        c = np.asarray(center_w, dtype=np.float64).reshape(-1)
-        if c.shape != (3,) or not np.isfinite(c).all():
-            raise ValueError(f"set_geometry: center_w must be 3 finite numbers, got {center_w!r}")
+        c = _finite3(center_w, "center_w")
         if extent is not None:
-            e = np.asarray(extent, dtype=np.float64).reshape(-1)
-            if e.shape != (3,) or not np.isfinite(e).all() or (e < 0).any():
-                raise ValueError(f"set_geometry: extent must be 3 non-negative numbers (metres), got {extent!r}")
-            t.extent = e
+            t.extent = _finite3(extent, "extent", non_negative=True)
         t.center_w = c
         t.n_surfels = int(n_surfels)
         t.geometry_from_surfels = True
+        if merge_box is None:
+            t.merge_center_w = t.merge_extent = None
+        else:
+            t.merge_center_w = _finite3(merge_box[0], "merge_box centre")
+            t.merge_extent = _finite3(merge_box[1], "merge_box extent", non_negative=True)
 
     def update(
         self,
@@ -422,12 +432,22 @@ class GlobalTargetMap:
             if b.label != t.class_name:  # boxes carry their target's fused class
                 b = b.with_(label=t.class_name, class_id=t.class_id)
             out.append(b)
+        self._note_together([b.target_id for b in out if b.observed])
         alive = {b.target_id for b in out}
         for tid in [i for i in self._targets if i not in alive]:
             del self._targets[tid]
             self.totals.removed_score += 1
             self.totals.log(frame_index, tid, "removed: score")
         return out
+
+    def _note_together(self, ids: list[int]) -> None:
+        """Record that the targets ``ids`` were confirmed in the same frame (each by its own box)."""
+        ids = sorted(set(ids))
+        if len(ids) < 2:
+            return
+        for i in ids:
+            t = self._targets[i]
+            t.together = sorted(set(t.together).union(ids).difference((i,)))
 
     def _add_class_evidence(self, t: Target, class_id: int, score: float) -> None:
         """Fuse one detection's class into the target's distribution; its class becomes the mode."""
@@ -486,9 +506,9 @@ class GlobalTargetMap:
         ts = [t for t in self.targets if t.extent is not None and t.center_w is not None and t.geometry_from_surfels]
         if len(ts) < 2:
             return {}
-        c = np.array([t.center_w for t in ts])
+        c = np.array([t.center_w if t.merge_center_w is None else t.merge_center_w for t in ts])
         # 5 mm of padding: a flat object (a book) has a 3D box of (almost) zero volume
-        e = np.maximum(np.array([t.extent for t in ts]), 0.01)
+        e = np.maximum(np.array([t.extent if t.merge_extent is None else t.merge_extent for t in ts]), 0.01)
         lo, hi = c - e / 2, c + e / 2
         inter = np.clip(np.minimum(hi[:, None], hi[None]) - np.maximum(lo[:, None], lo[None]), 0, None).prod(axis=2)
         vol = e.prod(axis=1)
@@ -499,9 +519,10 @@ class GlobalTargetMap:
         ratio = np.minimum(n[:, None], n[None]) / np.maximum(n[:, None], n[None])
         fragment = (small_in >= cfg.fragment_min_contained) & (ratio <= cfg.fragment_max_surfel_ratio)
         pieces = overlapping_pieces(lo, hi, inter, small_in, cfg.piece_max_growth, cfg.fragment_min_contained)
-        ok = ((overlap >= cfg.merge_min_iou) | fragment | pieces) & self.groups.matrix([t.class_name for t in ts], [t.class_name for t in ts])
+        exclusive = self._never_together(ts) & (small_in >= cfg.exclusive_min_contained) & (inter > 0)
+        ok = ((overlap >= cfg.merge_min_iou) | fragment | pieces | exclusive) & self.groups.matrix([t.class_name for t in ts], [t.class_name for t in ts])
         ok &= np.triu(np.ones_like(ok), 1).astype(bool)
-        overlap = np.maximum(overlap, np.where(fragment | pieces, small_in, 0.0))
+        overlap = np.maximum(overlap, np.where(fragment | pieces | exclusive, small_in, 0.0))
         merged: dict[int, int] = {}
         pi, pj = np.nonzero(ok)
         by_overlap = np.argsort(-overlap[pi, pj], kind="stable")
@@ -516,6 +537,17 @@ class GlobalTargetMap:
             self.totals.merged += 1
             self.totals.log(self._frame, gone.id, f"merged into {keep.id}")
         return merged
+
+    def _never_together(self, ts: list[Target]) -> np.ndarray:
+        """(N, N) bool for ``merge_exclusive``: targets i and j were each confirmed by CNN boxes
+        but never both in one processed frame (all False when the rule is off)."""
+        n = len(ts)
+        if not self.config.merge_exclusive:
+            return np.zeros((n, n), dtype=bool)
+        ids = np.array([t.id for t in ts])
+        together = np.array([np.isin(ids, t.together) for t in ts]).reshape(n, n)
+        confirmed = np.array([t.n_confirmations > 0 or t.last_confirmed >= 0 for t in ts])
+        return ~together & ~together.T & confirmed[:, None] & confirmed[None] & ~np.eye(n, dtype=bool)
 
     def _absorb(self, keep: Target, gone: Target) -> None:
         """``keep`` takes ``gone``'s evidence and counts (one object seen as two targets)."""
@@ -533,6 +565,7 @@ class GlobalTargetMap:
         keep.last_confirmed = max(keep.last_confirmed, gone.last_confirmed)
         keep.score = max(keep.score, gone.score)
         keep.first_seen = min(keep.first_seen, gone.first_seen)
+        keep.together = sorted(set(keep.together).union(gone.together).difference((keep.id, gone.id)))
 
     def _commit_geometry(self, boxes: list[Box], targets: list[Target], anchors: BoxAnchors, cut: np.ndarray,
                          T_wc: np.ndarray, frame_index: int) -> None:
@@ -615,6 +648,15 @@ class GlobalTargetMap:
             raise ValueError(f"GlobalTargetMap.update: T_wc must be a finite 4x4 camera-to-world matrix, got shape {T.shape}")
 
 
+def _finite3(v, what: str, non_negative: bool = False) -> np.ndarray:
+    """``v`` as a (3,) float64 array; ValueError unless 3 finite (non-negative) numbers."""
+    a = np.asarray(v, dtype=np.float64).reshape(-1)
+    if a.shape != (3,) or not np.isfinite(a).all() or (non_negative and (a < 0).any()):
+        kind = "non-negative numbers (metres)" if non_negative else "finite numbers"
+        raise ValueError(f"set_geometry: {what} must be 3 {kind}, got {v!r}")
+    return a
+
+
 # ---------------------------------------------------------------------- checkpoint state
 # Explicit, JSON-safe state (numbers, strings, lists, numpy arrays): a checkpoint stores it
 # without pickling and validates it field by field when it is read back.
@@ -655,7 +697,9 @@ def load_target_map_state(tm: GlobalTargetMap, state: dict) -> None:
     for d in state["targets"]:
         kw = {f.name: d[f.name] for f in fields(Target)}
         kw["box"] = box_from_state(d["box"])
-        kw["center_w"], kw["extent"] = _vec_or_none(d["center_w"]), _vec_or_none(d["extent"])
+        kw["together"] = [int(i) for i in d["together"]]
+        for k in ("center_w", "extent", "merge_center_w", "merge_extent"):
+            kw[k] = _vec_or_none(d[k])
         t = Target(**kw)
         targets[int(t.id)] = t
     pending = None
