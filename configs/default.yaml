@@ -665,7 +665,7 @@ detection:
     # random false-positive box side length range, as a fraction of the image's shorter side
     fp_max_size: 0.4
 
-# TargetMapConfig(iou_threshold: 'float' = 0.5, centre_match_min_iou: 'float' = 0.2, centre_match_max_px: 'float' = 48.0, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 2, max_unconfirmed_frames: 'int' = 2, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8, association: "Literal['exact', 'confusion_sets', 'any']" = 'confusion_sets', confusion_sets: 'list[list[str]]' = <factory>, class_fusion: "Literal['histogram', 'bayes']" = 'histogram', confirmation: "Literal['score', 'visibility']" = 'visibility', seen_window: 'int' = 50, min_seen_rate: 'float' = 0.25, remove_seen_rate: 'float' = 0.1, min_views_to_remove: 'int' = 6, min_rendered_fraction: 'float' = 0.2, merge_min_iou: 'float' = 0.4, fragment_min_contained: 'float' = 0.8, fragment_max_surfel_ratio: 'float' = 0.2, piece_max_growth: 'float' = -1.0, merge_exclusive: 'bool' = True, exclusive_min_contained: 'float' = 0.1, geometry_component_voxel: 'float' = 0.05, geometry_component_in_association: 'bool' = True, min_object_surfels: 'int' = 20, min_object_fill: 'float' = 0.25, min_object_surfels_floor: 'int' = 5)
+# TargetMapConfig(iou_threshold: 'float' = 0.5, centre_match_min_iou: 'float' = 0.2, centre_match_max_px: 'float' = 48.0, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 2, max_unconfirmed_frames: 'int' = 2, class_max_size_m: 'list[str]' = <factory>, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8, association: "Literal['exact', 'confusion_sets', 'any']" = 'confusion_sets', confusion_sets: 'list[list[str]]' = <factory>, class_fusion: "Literal['histogram', 'bayes']" = 'histogram', confirmation: "Literal['score', 'visibility']" = 'visibility', seen_window: 'int' = 50, min_seen_rate: 'float' = 0.25, remove_seen_rate: 'float' = 0.1, min_views_to_remove: 'int' = 6, min_rendered_fraction: 'float' = 0.2, merge_min_iou: 'float' = 0.4, fragment_min_contained: 'float' = 0.8, fragment_max_surfel_ratio: 'float' = 0.2, piece_max_growth: 'float' = -1.0, merge_exclusive: 'bool' = True, exclusive_min_contained: 'float' = 0.1, geometry_component_voxel: 'float' = 0.05, geometry_component_in_association: 'bool' = True, min_object_surfels: 'int' = 20, min_object_fill: 'float' = 0.25, min_object_surfels_floor: 'int' = 5)
 targets:
   # IoU (eq. 7) a same-label pair must exceed to be rewarded in MIX. The paper gives none; chosen
   # by the sweep in bench/bench_targets.py on the four synthetic presets.
@@ -698,6 +698,11 @@ targets:
   # frames before the current one (0: only when confirmed in this frame; -1: no limit). Bridges
   # detector misses without letting a stale prediction (a target that moved) linger.
   max_unconfirmed_frames: 2
+  # CNN boxes wider and higher in metres (box size in pixels times the depth at its centre over
+  # the focal length) than the longest dimension their class can have are dropped before MIX:
+  # "class=metres" entries (COCO-80 names), classes not listed are never dropped
+  # (objectfusion/targets/size_prior.py). TUM sample: a 0.65 x 0.7 m "scissors" over a monitor.
+  class_max_size_m: [mouse=0.25, cell phone=0.3, remote=0.35, scissors=0.4, cup=0.35, wine glass=0.35, bottle=0.6, keyboard=0.8, fork=0.4, knife=0.5, spoon=0.4, toothbrush=0.35, apple=0.25, orange=0.25, banana=0.4]
   # Half-size (pixels) of the square patch whose mean valid depth back-projects a box centre
   # (§3.4).
   depth_patch_radius_px: 3

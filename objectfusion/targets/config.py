@@ -13,6 +13,14 @@ def _default_confusion_sets() -> list[list[str]]:
             ["book"], ["keyboard", "remote", "cell phone"]]
 
 
+def _default_class_sizes() -> list[str]:
+    # Longest dimension (metres) an object of each class can have, for small objects whose size is
+    # not in doubt; generous (a large mug, a long bottle, an ergonomic keyboard).
+    return ["mouse=0.25", "cell phone=0.3", "remote=0.35", "scissors=0.4", "cup=0.35", "wine glass=0.35",
+            "bottle=0.6", "keyboard=0.8", "fork=0.4", "knife=0.5", "spoon=0.4", "toothbrush=0.35",
+            "apple=0.25", "orange=0.25", "banana=0.4"]
+
+
 @dataclass
 class TargetMapConfig:
     # IoU (eq. 7) a same-label pair must exceed to be rewarded in MIX. The paper gives none; chosen by
@@ -43,6 +51,11 @@ class TargetMapConfig:
     # frames before the current one (0: only when confirmed in this frame; -1: no limit). Bridges
     # detector misses without letting a stale prediction (a target that moved) linger.
     max_unconfirmed_frames: int = 2
+    # CNN boxes wider and higher in metres (box size in pixels times the depth at its centre over
+    # the focal length) than the longest dimension their class can have are dropped before MIX:
+    # "class=metres" entries (COCO-80 names), classes not listed are never dropped
+    # (objectfusion/targets/size_prior.py). TUM sample: a 0.65 x 0.7 m "scissors" over a monitor.
+    class_max_size_m: list[str] = field(default_factory=_default_class_sizes)
     # Half-size (pixels) of the square patch whose mean valid depth back-projects a box centre (§3.4).
     depth_patch_radius_px: int = 3
     # The patch is widened (radius doubled) up to this half-size (pixels) when it holds no valid depth.

@@ -73,6 +73,7 @@ from objectfusion.targets.classes import (
 from objectfusion.targets.config import TargetMapConfig
 from objectfusion.targets.mix import mix, punish
 from objectfusion.targets.pieces import overlapping_pieces
+from objectfusion.targets.size_prior import implausible_boxes, parse_class_sizes
 from objectfusion.targets.prediction import (
     BoxAnchors,
     anchor_boxes,
@@ -173,7 +174,8 @@ class TargetMapTotals:
     created: new targets; removed_score: removed because the fused score fell below
     removal_threshold; removed_seen_rate: removed because their seen rate fell too low
     ("visibility"); removed_unanchored: never anchored in 3D; merged: absorbed by an overlapping
-    target (``merge_overlapping``); confirmed_reports / score_reports: fused boxes reported.
+    target (``merge_overlapping``); confirmed_reports / score_reports: fused boxes reported;
+    implausible: CNN boxes dropped as larger than their class can be (``class_max_size_m``).
     """
 
     created: int = 0
@@ -182,6 +184,7 @@ class TargetMapTotals:
     removed_unanchored: int = 0
     merged: int = 0
     reports: int = 0
+    implausible: int = 0  # CNN boxes dropped: larger in metres than their class can be
     # (frame index, target id, what): "created", "removed: score", "removed: seen rate",
     # "removed: unanchored", "merged into N"
     events: list = field(default_factory=list)
@@ -203,6 +206,7 @@ class GlobalTargetMap:
         self._expected: set[int] = set()  # targets projected in view and not hidden this frame
         self._frame = -1  # index of the frame being processed (event log)
         self.groups = ClassGroups(self.config.association, self.config.confusion_sets)
+        self._max_size = parse_class_sizes(self.config.class_max_size_m)
         self.stats = TargetMapStats()
         self.totals = TargetMapTotals()
 
@@ -259,7 +263,8 @@ class GlobalTargetMap:
         """
         self._check_inputs(depth, T_wc, intrinsics)
         cfg = self.config
-        boxes = [Box.from_detection(d) for d in detections if d.score >= cfg.removal_threshold]
+        boxes = self._plausible([Box.from_detection(d) for d in detections if d.score >= cfg.removal_threshold],
+                                depth, intrinsics, frame_index)
         n_before = len(self._targets)
         self._expected = set()
         self._frame = frame_index
@@ -305,6 +310,17 @@ class GlobalTargetMap:
             n_removed=n_before + n_new - len(self._targets),
         )
         return out
+
+    def _plausible(self, boxes: list[Box], depth: np.ndarray, intr: Intrinsics, frame_index: int) -> list[Box]:
+        """The CNN boxes whose metric size their class can have (``class_max_size_m``, see
+        ``size_prior.py``); the others are dropped before MIX and counted in ``totals``."""
+        if not boxes or not self._max_size:
+            return boxes
+        cfg = self.config
+        bad = implausible_boxes(boxes_xywh(boxes), [b.label for b in boxes], depth, intr, self._max_size,
+                                cfg.depth_patch_radius_px, cfg.max_depth_patch_radius_px)
+        self.totals.implausible += int(bad.sum())
+        return [b for b, x in zip(boxes, bad) if not x]
 
     def _reportable(self, t: Target, b: Box) -> bool:
         """The output rule: score, confirmations, and a CNN confirmation within the latest
