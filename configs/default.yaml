@@ -665,7 +665,7 @@ detection:
     # random false-positive box side length range, as a fraction of the image's shorter side
     fp_max_size: 0.4
 
-# TargetMapConfig(iou_threshold: 'float' = 0.5, centre_match_min_iou: 'float' = 0.2, centre_match_max_px: 'float' = 48.0, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 2, max_unconfirmed_frames: 'int' = 2, class_max_size_m: 'list[str]' = <factory>, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8, association: "Literal['exact', 'confusion_sets', 'any']" = 'confusion_sets', confusion_sets: 'list[list[str]]' = <factory>, class_fusion: "Literal['histogram', 'bayes']" = 'histogram', confirmation: "Literal['score', 'visibility']" = 'visibility', seen_window: 'int' = 50, min_seen_rate: 'float' = 0.25, remove_seen_rate: 'float' = 0.1, min_views_to_remove: 'int' = 6, min_rendered_fraction: 'float' = 0.2, merge_min_iou: 'float' = 0.4, fragment_min_contained: 'float' = 0.8, fragment_max_surfel_ratio: 'float' = 0.2, piece_max_growth: 'float' = -1.0, merge_exclusive: 'bool' = True, exclusive_min_contained: 'float' = 0.1, geometry_component_voxel: 'float' = 0.05, geometry_component_in_association: 'bool' = True, min_object_surfels: 'int' = 20, min_object_fill: 'float' = 0.25, min_object_surfels_floor: 'int' = 5)
+# TargetMapConfig(iou_threshold: 'float' = 0.5, centre_match_min_iou: 'float' = 0.2, centre_match_max_px: 'float' = 48.0, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 2, max_unconfirmed_frames: 'int' = 2, class_max_size_m: 'list[str]' = <factory>, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8, association: "Literal['exact', 'confusion_sets', 'any']" = 'confusion_sets', confusion_sets: 'list[list[str]]' = <factory>, class_fusion: "Literal['histogram', 'bayes']" = 'histogram', confirmation: "Literal['score', 'visibility']" = 'visibility', seen_window: 'int' = 50, min_seen_rate: 'float' = 0.25, remove_seen_rate: 'float' = 0.1, min_views_to_remove: 'int' = 6, min_rendered_fraction: 'float' = 0.2, merge_min_iou: 'float' = 0.4, fragment_min_contained: 'float' = 0.8, fragment_max_surfel_ratio: 'float' = 0.2, piece_max_growth: 'float' = -1.0, merge_exclusive: 'bool' = True, exclusive_max_together: 'float' = 0.5, exclusive_min_contained: 'float' = 0.1, geometry_component_voxel: 'float' = 0.05, geometry_component_in_association: 'bool' = True, min_object_surfels: 'int' = 20, min_object_fill: 'float' = 0.25, min_object_surfels_floor: 'int' = 5)
 targets:
   # IoU (eq. 7) a same-label pair must exceed to be rewarded in MIX. The paper gives none; chosen
   # by the sweep in bench/bench_targets.py on the four synthetic presets.
@@ -793,12 +793,17 @@ targets:
   # IoU 0.63 -> 0.51; evaluation walkby 9001 0.819 -> 0.754).
   piece_max_growth: -1.0
   # Two compatible targets whose 3D boxes overlap are also merged when at least
-  # ``exclusive_min_contained`` of the smaller box lies inside the other and they were never both
+  # ``exclusive_min_contained`` of the smaller box lies inside the other and they were rarely both
   # confirmed by CNN boxes in one processed frame: a detector sees two objects as two boxes in the
   # same frame (two chairs at a table, two books side by side), while one object that became two
   # targets (its box matched neither the target's projection nor, later, each other) is confirmed
   # by one box at a time, now as the one target, now as the other.
   merge_exclusive: true
+  # "Rarely": in at most this fraction of the frames in which the less often detected of the two
+  # had a CNN box (its creation and confirmations). A real detector sometimes gives one object two
+  # boxes (TUM sample: a chair's back and its top, both boxed in 2 of the 6 frames of the smaller
+  # piece). Unitless, [0, 1]; 0: never together.
+  exclusive_max_together: 0.5
   # Unitless, (0, 1]: fraction of the smaller 3D box inside the other for ``merge_exclusive``.
   exclusive_min_contained: 0.1
   # A target's 3D box (association, merge, objects.json) comes from the largest connected piece of

@@ -197,7 +197,7 @@ def test_targets_never_confirmed_together_merge_when_their_boxes_overlap():
     assert m.merge_overlapping() == {2: 1}
     assert m.target(1).n_confirmations == 2  # its own re-detection + the other's creating box
     m = two_targets("chair", 56, "chair", 56)
-    assert m.target(1).together == [2] and m.target(2).together == [1]
+    assert m.target(1).together == [[2, 1]] and m.target(2).together == [[1, 1]]
     m.set_geometry(1, *back, 300)
     m.set_geometry(2, *seat, 530)
     assert m.merge_overlapping() == {}
@@ -230,3 +230,20 @@ def test_merge_uses_the_merge_box_when_given():
     m.set_geometry(1, [0.0, 0.0, 1.5], [0.5, 0.4, 0.1], 500, merge_box=([0.0, 0.0, 1.5], [0.5, 0.4, 0.1]))
     m.set_geometry(2, [0.02, 0.0, 1.5], [0.5, 0.4, 0.1], 400, merge_box=([1.0, 0.0, 1.5], [0.5, 0.4, 0.1]))
     assert m.merge_overlapping() == {}
+
+
+def test_targets_rarely_confirmed_together_still_merge():
+    """Target 1 boxed in frames 0 and 2, target 2 in frames 1, 2 and 3: together in 1 frame, half
+    of the 2 frames of the less often boxed one: merged at exclusive_max_together 0.5, not at 0.4."""
+    back, seat = ([-1.24, -0.77, 2.575], [0.12, 0.6, 0.73]), ([-1.06, -0.65, 2.465], [0.42, 0.26, 0.39])
+    for limit, want in ((0.5, {2: 1}), (0.4, {})):
+        m = GlobalTargetMap(TargetMapConfig(min_confirmations=0, exclusive_max_together=limit))
+        depth = card_scene(INTR, T)
+        a, b = det((100, 100, 60, 60), 0.6, "chair", 56), det((400, 300, 60, 60), 0.6, "chair", 56)
+        for k, boxes in enumerate([[a], [b], [a, b], [b]]):
+            m.update(boxes, depth, T, INTR, k)
+        assert m.target(1).together == [[2, 1]] and m.target(2).together == [[1, 1]]
+        assert (m.target(1).n_confirmations, m.target(2).n_confirmations) == (1, 2)
+        m.set_geometry(1, *back, 300)
+        m.set_geometry(2, *seat, 530)
+        assert m.merge_overlapping() == want

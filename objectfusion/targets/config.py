@@ -137,12 +137,17 @@ class TargetMapConfig:
     # 0.966 -> 0.946, potted plant IoU 0.63 -> 0.51; evaluation walkby 9001 0.819 -> 0.754).
     piece_max_growth: float = -1.0
     # Two compatible targets whose 3D boxes overlap are also merged when at least
-    # ``exclusive_min_contained`` of the smaller box lies inside the other and they were never
+    # ``exclusive_min_contained`` of the smaller box lies inside the other and they were rarely
     # both confirmed by CNN boxes in one processed frame: a detector sees two objects as two boxes
     # in the same frame (two chairs at a table, two books side by side), while one object that
     # became two targets (its box matched neither the target's projection nor, later, each
     # other) is confirmed by one box at a time, now as the one target, now as the other.
     merge_exclusive: bool = True
+    # "Rarely": in at most this fraction of the frames in which the less often detected of the two
+    # had a CNN box (its creation and confirmations). A real detector sometimes gives one object
+    # two boxes (TUM sample: a chair's back and its top, both boxed in 2 of the 6 frames of the
+    # smaller piece). Unitless, [0, 1]; 0: never together.
+    exclusive_max_together: float = 0.5
     # Unitless, (0, 1]: fraction of the smaller 3D box inside the other for ``merge_exclusive``.
     exclusive_min_contained: float = 0.1
     # A target's 3D box (association, merge, objects.json) comes from the largest connected piece

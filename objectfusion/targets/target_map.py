@@ -130,8 +130,8 @@ class Target:
     # (``geometry_component_in_association`` false); None: center_w / extent
     merge_center_w: np.ndarray | None = None
     merge_extent: np.ndarray | None = None
-    # ids of the targets that were confirmed by CNN boxes in the same processed frame as this
-    # one, sorted: two objects, not one object seen as two targets (``merge_exclusive``)
+    # [[target id, frames], ...] sorted by id: the targets confirmed by CNN boxes (each by its own)
+    # in the same processed frame as this one, and in how many frames (``merge_exclusive``)
     together: list = field(default_factory=list)
 
     def class_distribution(self) -> dict[str, float]:
@@ -463,7 +463,7 @@ class GlobalTargetMap:
             return
         for i in ids:
             t = self._targets[i]
-            t.together = sorted(set(t.together).union(ids).difference((i,)))
+            t.together = _add_counts(t.together, [[j, 1] for j in ids if j != i])
 
     def _add_class_evidence(self, t: Target, class_id: int, score: float) -> None:
         """Fuse one detection's class into the target's distribution; its class becomes the mode."""
@@ -560,10 +560,17 @@ class GlobalTargetMap:
         n = len(ts)
         if not self.config.merge_exclusive:
             return np.zeros((n, n), dtype=bool)
-        ids = np.array([t.id for t in ts])
-        together = np.array([np.isin(ids, t.together) for t in ts]).reshape(n, n)
-        confirmed = np.array([t.n_confirmations > 0 or t.last_confirmed >= 0 for t in ts])
-        return ~together & ~together.T & confirmed[:, None] & confirmed[None] & ~np.eye(n, dtype=bool)
+        row = {t.id: k for k, t in enumerate(ts)}
+        together = np.zeros((n, n))
+        for k, t in enumerate(ts):
+            for j, c in t.together:
+                if j in row:
+                    together[k, row[j]] = c
+        # frames with a CNN box: its creating box and its confirmations
+        boxes = np.array([t.n_confirmations + 1 if t.last_confirmed >= 0 else 0 for t in ts], dtype=np.float64)
+        fewer = np.minimum(boxes[:, None], boxes[None])
+        rare = np.maximum(together, together.T) <= self.config.exclusive_max_together * fewer
+        return rare & (fewer > 0) & ~np.eye(n, dtype=bool)
 
     def _absorb(self, keep: Target, gone: Target) -> None:
         """``keep`` takes ``gone``'s evidence and counts (one object seen as two targets)."""
@@ -581,7 +588,7 @@ class GlobalTargetMap:
         keep.last_confirmed = max(keep.last_confirmed, gone.last_confirmed)
         keep.score = max(keep.score, gone.score)
         keep.first_seen = min(keep.first_seen, gone.first_seen)
-        keep.together = sorted(set(keep.together).union(gone.together).difference((keep.id, gone.id)))
+        keep.together = [p for p in _add_counts(keep.together, gone.together) if p[0] not in (keep.id, gone.id)]
 
     def _commit_geometry(self, boxes: list[Box], targets: list[Target], anchors: BoxAnchors, cut: np.ndarray,
                          T_wc: np.ndarray, frame_index: int) -> None:
@@ -664,6 +671,14 @@ class GlobalTargetMap:
             raise ValueError(f"GlobalTargetMap.update: T_wc must be a finite 4x4 camera-to-world matrix, got shape {T.shape}")
 
 
+def _add_counts(a: list, b: list) -> list:
+    """Two [[id, count], ...] lists added up, sorted by id."""
+    out: dict[int, int] = {}
+    for i, c in list(a) + list(b):
+        out[int(i)] = out.get(int(i), 0) + int(c)
+    return [[i, out[i]] for i in sorted(out)]
+
+
 def _finite3(v, what: str, non_negative: bool = False) -> np.ndarray:
     """``v`` as a (3,) float64 array; ValueError unless 3 finite (non-negative) numbers."""
     a = np.asarray(v, dtype=np.float64).reshape(-1)
@@ -713,7 +728,7 @@ def load_target_map_state(tm: GlobalTargetMap, state: dict) -> None:
     for d in state["targets"]:
         kw = {f.name: d[f.name] for f in fields(Target)}
         kw["box"] = box_from_state(d["box"])
-        kw["together"] = [int(i) for i in d["together"]]
+        kw["together"] = [[int(i), int(c)] for i, c in d["together"]]
         for k in ("center_w", "extent", "merge_center_w", "merge_extent"):
             kw[k] = _vec_or_none(d[k])
         t = Target(**kw)
