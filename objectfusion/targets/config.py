@@ -158,9 +158,13 @@ class TargetMapConfig:
     # one object (a monitor's screen and stand) at the map's surfel spacing. <= 0 disables.
     geometry_component_voxel: float = 0.05
     # Where the one-piece box is used: true, for association (the target's projected 3D box),
-    # merge and objects.json; false, for merge and objects.json only, association projecting the
-    # trimmed box of all the target's labelled surfels.
-    geometry_component_in_association: bool = True
+    # merge and objects.json; false (default), for merge and objects.json only, association
+    # projecting the trimmed box of all the target's labelled surfels. An object whose surfels
+    # fall into two pieces (a plant's pot and leaves) projects as half its size when only the
+    # largest piece counts, and its detections then start new targets: project multi seed 0
+    # (bench/bench_generalisation.py) fused F 0.944 with true, 0.954 with false (0.968 without
+    # the one-piece rule).
+    geometry_component_in_association: bool = False
     # objects.json lists a target only when at least this many surfels carry it: one or two
     # labelled surfels are a labelling accident, not an object. Count.
     min_object_surfels: int = 20
