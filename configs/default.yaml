@@ -665,7 +665,7 @@ detection:
     # random false-positive box side length range, as a fraction of the image's shorter side
     fp_max_size: 0.4
 
-# TargetMapConfig(iou_threshold: 'float' = 0.5, centre_match_min_iou: 'float' = 0.2, centre_match_max_px: 'float' = 48.0, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 2, max_unconfirmed_frames: 'int' = 2, class_max_size_m: 'list[str]' = <factory>, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8, association: "Literal['exact', 'confusion_sets', 'any']" = 'confusion_sets', confusion_sets: 'list[list[str]]' = <factory>, class_fusion: "Literal['histogram', 'bayes']" = 'histogram', confirmation: "Literal['score', 'visibility']" = 'visibility', seen_window: 'int' = 50, min_seen_rate: 'float' = 0.25, remove_seen_rate: 'float' = 0.1, min_views_to_remove: 'int' = 6, min_rendered_fraction: 'float' = 0.2, merge_min_iou: 'float' = 0.4, fragment_min_contained: 'float' = 0.8, fragment_max_surfel_ratio: 'float' = 0.2, piece_max_growth: 'float' = -1.0, merge_exclusive: 'bool' = True, exclusive_max_together: 'float' = 0.5, exclusive_min_contained: 'float' = 0.1, geometry_component_voxel: 'float' = 0.05, geometry_component_in_association: 'bool' = False, min_object_surfels: 'int' = 20, min_object_fill: 'float' = 0.25, min_object_surfels_floor: 'int' = 5)
+# TargetMapConfig(iou_threshold: 'float' = 0.5, centre_match_min_iou: 'float' = 0.2, centre_match_max_px: 'float' = 48.0, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 2, max_unconfirmed_frames: 'int' = 2, class_max_size_m: 'list[str]' = <factory>, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8, association: "Literal['exact', 'confusion_sets', 'any']" = 'confusion_sets', confusion_sets: 'list[list[str]]' = <factory>, class_fusion: "Literal['histogram', 'bayes']" = 'histogram', confirmation: "Literal['score', 'visibility']" = 'visibility', seen_window: 'int' = 50, min_seen_rate: 'float' = 0.25, remove_seen_rate: 'float' = 0.1, min_views_to_remove: 'int' = 6, min_rendered_fraction: 'float' = 0.2, merge_min_iou: 'float' = 0.4, fragment_min_contained: 'float' = 0.8, fragment_max_surfel_ratio: 'float' = 0.2, piece_max_growth: 'float' = -1.0, merge_exclusive: 'bool' = True, exclusive_max_together: 'float' = 0.5, exclusive_min_contained: 'float' = 0.1, geometry_component_voxel: 'float' = 0.05, geometry_component_in_association: 'bool' = True, min_object_surfels: 'int' = 20, min_object_fill: 'float' = 0.25, min_object_surfels_floor: 'int' = 5)
 targets:
   # IoU (eq. 7) a same-label pair must exceed to be rewarded in MIX. The paper gives none; chosen
   # by the sweep in bench/bench_targets.py on the four synthetic presets.
@@ -813,13 +813,16 @@ targets:
   # swell the box: TUM sample, a chair box 3.6 m wide. 5 cm: about the largest gap inside one
   # object (a monitor's screen and stand) at the map's surfel spacing. <= 0 disables.
   geometry_component_voxel: 0.05
-  # Where the one-piece box is used: true, for association (the target's projected 3D box), merge
-  # and objects.json; false (default), for merge and objects.json only, association projecting the
-  # trimmed box of all the target's labelled surfels. An object whose surfels fall into two pieces
-  # (a plant's pot and leaves) projects as half its size when only the largest piece counts, and
-  # its detections then start new targets: project multi seed 0 (bench/bench_generalisation.py)
-  # fused F 0.944 with true, 0.954 with false (0.968 without the one-piece rule).
-  geometry_component_in_association: false
+  # Where the one-piece box is used: true (default), for association (the target's projected 3D
+  # box), merge and objects.json; false, for merge and objects.json only, association projecting
+  # the trimmed box of all the target's labelled surfels. An object whose surfels fall into two
+  # pieces (a plant's pot and leaves) projects as half its size when only the largest piece
+  # counts, and its detections then start new targets: project multi seed 0
+  # (bench/bench_generalisation.py) fused F 0.944 with true, 0.954 with false (0.968 without the
+  # one-piece rule); but false does worse on the evaluation scenes (orbit 9000 fused F 0.896 ->
+  # 0.884, mean IoU 0.785 -> 0.771; walkby 9001 0.811 -> 0.803, 0.641 -> 0.630) and on the TUM
+  # sample (four chair targets instead of three, the mouse not listed).
+  geometry_component_in_association: true
   # objects.json lists a target only when at least this many surfels carry it: one or two labelled
   # surfels are a labelling accident, not an object. Count.
   min_object_surfels: 20

@@ -157,14 +157,16 @@ class TargetMapConfig:
     # longer swell the box: TUM sample, a chair box 3.6 m wide. 5 cm: about the largest gap inside
     # one object (a monitor's screen and stand) at the map's surfel spacing. <= 0 disables.
     geometry_component_voxel: float = 0.05
-    # Where the one-piece box is used: true, for association (the target's projected 3D box),
-    # merge and objects.json; false (default), for merge and objects.json only, association
+    # Where the one-piece box is used: true (default), for association (the target's projected
+    # 3D box), merge and objects.json; false, for merge and objects.json only, association
     # projecting the trimmed box of all the target's labelled surfels. An object whose surfels
     # fall into two pieces (a plant's pot and leaves) projects as half its size when only the
     # largest piece counts, and its detections then start new targets: project multi seed 0
     # (bench/bench_generalisation.py) fused F 0.944 with true, 0.954 with false (0.968 without
-    # the one-piece rule).
-    geometry_component_in_association: bool = False
+    # the one-piece rule); but false does worse on the evaluation scenes (orbit 9000 fused F
+    # 0.896 -> 0.884, mean IoU 0.785 -> 0.771; walkby 9001 0.811 -> 0.803, 0.641 -> 0.630) and on
+    # the TUM sample (four chair targets instead of three, the mouse not listed).
+    geometry_component_in_association: bool = True
     # objects.json lists a target only when at least this many surfels carry it: one or two
     # labelled surfels are a labelling accident, not an object. Count.
     min_object_surfels: int = 20
