@@ -54,8 +54,10 @@ class SurfelFusion:
         self.map_cfg = map_config
         self.device = torch.device(device)
         h, w = intrinsics.height, intrinsics.width
-        # Per index-map-pixel accumulators: [sum a (all), sum a (radius ok), a*pos(3), a*normal(3), a*rgb(3), a*radius]
-        self._acc = torch.zeros((h * w, 12), dtype=torch.float32, device=self.device)
+        # Per index-map-pixel accumulators, one plane per sum: [sum a (all), sum a (radius ok),
+        # a*pos(3), a*normal(3), a*rgb(3), a*radius] x H*W. Planes, because twelve 1-D index_adds
+        # and one dim-1 gather cost about a third of one row-wise (H*W, 12) index_add on a CPU.
+        self._acc = torch.zeros((12, h * w), dtype=torch.float32, device=self.device)
         rng = torch.arange(-fusion.assoc_window, fusion.assoc_window + 1, device=self.device)
         ov, ou = torch.meshgrid(rng, rng, indexing="ij")
         self._ou = ou.reshape(-1)
@@ -182,20 +184,22 @@ class SurfelFusion:
                 r_old = surfel_map.radius.index_select(0, rows_of_s)
                 a_ok = torch.where(r_new <= (1.0 + cfg.radius_delta) * r_old, a, torch.zeros_like(a))
                 rgb = meas.color.view(-1, 3).index_select(0, q.index_select(0, mi))
-                vals = torch.empty((mi.numel(), 12), dtype=torch.float32, device=dev)
-                vals[:, 0] = a
-                vals[:, 1] = a_ok
-                torch.mul(P_w.index_select(1, mi), a_ok, out=vals[:, 2:5].T)
-                torch.mul(N_w.index_select(1, mi), a_ok, out=vals[:, 5:8].T)
-                torch.mul(rgb, a_ok[:, None], out=vals[:, 8:11])
-                torch.mul(r_new, a_ok, out=vals[:, 11])
-                # The accumulator is all zeros between calls: only the touched slots are reset.
+                vals = torch.empty((12, mi.numel()), dtype=torch.float32, device=dev)
+                vals[0] = a
+                vals[1] = a_ok
+                torch.mul(P_w.index_select(1, mi), a_ok, out=vals[2:5])
+                torch.mul(N_w.index_select(1, mi), a_ok, out=vals[5:8])
+                torch.mul(rgb.T, a_ok, out=vals[8:11])
+                torch.mul(r_new, a_ok, out=vals[11])
+                # The accumulator is all zeros between calls (one memset resets it: cheaper than
+                # filling the touched slots). Sums run in measurement order, as a row-wise add's.
                 acc = self._acc
-                acc.index_add_(0, s, vals)
-                slots = torch.nonzero(acc[:, 0] > 0).squeeze(1)  # confidences are > 0
+                for k in range(12):
+                    acc[k].index_add_(0, s, vals[k])
+                slots = torch.nonzero(acc[0] > 0).squeeze(1)  # confidences are > 0
                 rows = index.index_select(0, slots)
-                A = acc.index_select(0, slots)
-                acc.index_fill_(0, slots, 0.0)
+                A = acc.index_select(1, slots).T  # S x 12 (a view of the gathered planes)
+                acc.zero_()
                 c = surfel_map.confidence.index_select(0, rows)
                 w_ok = A[:, 1]
                 denom = (c + w_ok)[:, None]

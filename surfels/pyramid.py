@@ -59,10 +59,11 @@ def downsample_depth(depth: torch.Tensor, max_rel_jump: float = 0.03) -> torch.T
     count = va.to(torch.float32) + vb + vc + ve
     mean = (a + b + c + e) / count.clamp(min=1.0)
     big = torch.maximum(torch.maximum(a, b), torch.maximum(c, e))
-    # Minimum over valid pixels: invalid ones are lifted above every real depth first.
-    lift = 1.0e9
+    # Minimum over valid pixels: invalid ones are lifted above every real depth first (one
+    # where per pixel instead of a negate, multiply and add).
+    lift = torch.tensor(1.0e9, dtype=torch.float32, device=d.device)
     small = torch.minimum(
-        torch.minimum(a + (~va) * lift, b + (~vb) * lift), torch.minimum(c + (~vc) * lift, e + (~ve) * lift)
+        torch.minimum(torch.where(va, a, lift), torch.where(vb, b, lift)), torch.minimum(torch.where(vc, c, lift), torch.where(ve, e, lift))
     )
     ok = (count > 0) & (big - small <= max_rel_jump * mean)
     return mean * ok

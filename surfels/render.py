@@ -187,13 +187,12 @@ def render_map(
         raise ValueError(f"render_map: splat_max must be >= 0, got {splat_max}")
     dev = surfel_map.device
     h, w = intrinsics.height, intrinsics.width
-    out = empty_render(intrinsics, T_wc, dev)
     if len(surfel_map) == 0:
-        return out
+        return empty_render(intrinsics, T_wc, dev)
     rows = _select_rows(surfel_map, mask)
     res = _point_zbuffer(surfel_map, T_wc, intrinsics, rows, near, stable_confidence)
     if res is None:
-        return out
+        return empty_render(intrinsics, T_wc, dev)
     hit, win_rows, centre_c, R_cw, t_cw = res
     fx, fy, cx, cy = float(intrinsics.fx), float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy)
     ray_x = (torch.arange(w, device=dev, dtype=torch.float32) - cx) / fx
@@ -271,7 +270,8 @@ def render_map(
                 idx_img[take] = win_rows.index_select(0, best_slot)
                 depth_img[take] = best_z[better] - penalty.index_select(0, best_slot)
 
-    # Dense per-pixel gathers (index_select is much faster than scattering 3-vectors on CPU).
+    # Dense per-pixel gathers (index_select is much faster than scattering 3-vectors on CPU),
+    # written straight into the output images (no zero-filled buffers copied over).
     valid = idx_img >= 0
     safe = idx_img.clamp(min=0)
     vmask = valid.to(torch.float32)[:, None]
@@ -280,9 +280,9 @@ def render_map(
     # world = R_wc p_c + t_wc with R_wc = R_cw^T, t_wc = -R_wc t_cw
     R_wc = R_cw.T
     pts_w = rigid_planes(R_wc, -(R_wc @ t_cw), pts_c.T)
-    out.index.view(-1).copy_(idx_img)
-    out.depth.view(-1).copy_(z)
-    out.vertex.view(-1, 3).copy_(pts_w.T * vmask)
-    out.normal.view(-1, 3).copy_(surfel_map.normal.index_select(0, safe) * vmask)
-    out.color.view(-1, 3).copy_(surfel_map.color.index_select(0, safe) * vmask)
-    return out
+    vertex = torch.empty((h, w, 3), dtype=torch.float32, device=dev)
+    torch.mul(pts_w.T, vmask, out=vertex.view(-1, 3))
+    normal = torch.index_select(surfel_map.normal, 0, safe).mul_(vmask).view(h, w, 3)
+    color = torch.index_select(surfel_map.color, 0, safe).mul_(vmask).view(h, w, 3)
+    return MapRender(index=idx_img.view(h, w), depth=z.view(h, w), color=color, vertex=vertex, normal=normal,
+                     T_wc=np.asarray(T_wc, dtype=np.float64).copy(), intrinsics=intrinsics)
