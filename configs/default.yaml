@@ -1065,6 +1065,12 @@ runtime:
   # Processed frames whose thumbnail and segmentation PNGs wait for the writer thread (bounded:
   # the loop blocks when the writer falls this far behind); 0 = write on the loop's thread.
   write_queue: 8
+  # How much lower (a nice increment, Linux) the background threads run than the SLAM loop: the
+  # frame reader, the image writer and the semantic worker (detector, target map), so that they
+  # use mostly the time the loop leaves idle and tracking does not wait for them (see
+  # objectfusion/thread_priority.py). 0 = the loop's priority. A nice value, not threads: on a
+  # machine busy with other programs the background threads also yield to those.
+  background_nice: 5
 
 # Checkpoints of the whole run state, for ``objectfusion run --resume``.
 checkpoint:

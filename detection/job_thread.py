@@ -17,10 +17,13 @@ from typing import Any, Callable, Optional
 
 class JobThread:
     """Runs ``run(job)`` for each submitted job on a daemon thread named ``name`` (or, with
-    ``inline``, on the caller's thread inside :meth:`submit`)."""
+    ``inline``, on the caller's thread inside :meth:`submit`). ``on_start``, when given, is called
+    first thing on the worker thread (e.g. to lower its scheduling priority); never inline."""
 
-    def __init__(self, run: Callable[[Any], Any], name: str, inline: bool = False) -> None:
+    def __init__(self, run: Callable[[Any], Any], name: str, inline: bool = False,
+                 on_start: Optional[Callable[[], Any]] = None) -> None:
         self._run = run
+        self._on_start = on_start
         self._results: list = []
         self._error: Optional[BaseException] = None
         self._lock = threading.Lock()
@@ -55,6 +58,8 @@ class JobThread:
         return True
 
     def _work(self) -> None:
+        if self._on_start is not None:
+            self._on_start()
         while True:
             self._wake.wait()
             self._wake.clear()

@@ -39,6 +39,7 @@ from objectfusion.labelling.map_channels import ensure_label_channels, label_sta
 from objectfusion.labelling.visibility import relabel_instances, rendered_target_fractions
 from objectfusion.labelling.segmentation import segment_render
 from objectfusion.keyframe_selection import FrameSelector
+from objectfusion.thread_priority import priority_lowering
 from objectfusion.labelling.surfel_ids import SurfelIds
 from objectfusion.semantic_view import LabelFollowUp, take_view
 from objectfusion.semantic_worker import SemanticJob, SemanticResult, SemanticWorker
@@ -111,7 +112,8 @@ class ObjectFusionPipeline:
                                                 every_n=1, asynchronous=False, allow=d.allow, deny=d.deny)
             self.selector = FrameSelector(d, intrinsics)
             self.worker = SemanticWorker(self.scheduler, self.targets, intrinsics, d.asynchronous,
-                                         follow_up=self._observe)
+                                         follow_up=self._observe,
+                                         on_start=priority_lowering(config.runtime.background_nice))
             self.surfel_ids = SurfelIds() if d.asynchronous else None
         self.labeller = SemanticLabeller(config.labelling)
         # Pixels of detected people, pets, ... are left out of tracking and fusion (issue 12).

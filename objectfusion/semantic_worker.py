@@ -81,7 +81,8 @@ class SemanticWorker:
     thread; its result travels in :attr:`SemanticResult.follow_up`."""
 
     def __init__(self, scheduler: DetectionScheduler, targets: GlobalTargetMap, intrinsics: Intrinsics,
-                 asynchronous: bool, follow_up: Optional[Callable[[SemanticJob, list], Any]] = None) -> None:
+                 asynchronous: bool, follow_up: Optional[Callable[[SemanticJob, list], Any]] = None,
+                 on_start: Optional[Callable[[], Any]] = None) -> None:
         if scheduler.asynchronous or scheduler.every_n != 1:
             raise ValueError("SemanticWorker needs a synchronous DetectionScheduler with every_n=1 "
                              "(frame selection and threading are the worker's)")
@@ -93,7 +94,8 @@ class SemanticWorker:
         self.submitted = self.dropped_busy = 0
         self._unapplied: set[int] = set()  # frames submitted whose results poll() has not returned
         self._closed = False
-        self._jobs = JobThread(self._run, "semantic-worker", inline=not self.asynchronous)
+        # on_start: run first on the worker thread (the pipeline lowers its priority there).
+        self._jobs = JobThread(self._run, "semantic-worker", inline=not self.asynchronous, on_start=on_start)
 
     @property
     def busy(self) -> bool:

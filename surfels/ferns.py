@@ -68,7 +68,9 @@ class FernEncoder:
         c = cv2.resize(np.ascontiguousarray(color), size, interpolation=cv2.INTER_AREA).astype(np.float32)
         if self.config.blur_sigma > 0:
             c = cv2.GaussianBlur(c, (0, 0), self.config.blur_sigma)
-        d = cv2.resize(np.nan_to_num(np.asarray(depth, np.float32)), size, interpolation=cv2.INTER_NEAREST)
+        # Nearest sampling picks pixels unchanged, so non-finite depths are cleaned on the thumbnail
+        # (not on the whole frame).
+        d = np.nan_to_num(cv2.resize(np.ascontiguousarray(depth, np.float32), size, interpolation=cv2.INTER_NEAREST))
         return c, d
 
     def encode(self, color: np.ndarray, depth: np.ndarray, labels: np.ndarray | None = None) -> np.ndarray:

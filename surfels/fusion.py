@@ -264,7 +264,7 @@ def free_space_mask(
         return out
     rows = flat.index_select(0, pix)
     R_wc, t_wc = _pose_tensors(T_wc, dev)
-    z_s = ((surfel_map.position.index_select(0, rows) - t_wc) @ R_wc)[:, 2]
+    z_s = (surfel_map.position.index_select(0, rows) - t_wc) @ R_wc[:, 2]  # camera-frame z only
     zm = z_meas.index_select(0, pix)
     ahead = z_s < zm - (fusion.free_space_margin + fusion.free_space_rel * zm)
     unstable = surfel_map.confidence.index_select(0, rows) < map_config.confidence_threshold

@@ -1,16 +1,23 @@
 """Reader and writer threads of a run: frames in order, reader errors at the right frame, writes
-in order, write errors surfaced on the loop's thread."""
+in order, write errors surfaced on the loop's thread; background threads below the loop's priority."""
 
 from __future__ import annotations
 
+import os
+import sys
+import threading
+
 import numpy as np
 import pytest
+
+from detection.job_thread import JobThread
 
 from surfels.camera import Intrinsics
 
 from objectfusion.datasets import Dataset, DatasetConfig, DatasetError, FrameSource
 from objectfusion.run.frame_prefetch import FramePrefetcher
 from objectfusion.run.image_writer_thread import BackgroundWriter
+from objectfusion.thread_priority import lower_current_thread_priority, priority_lowering
 
 K = Intrinsics(8, 6, 10.0, 10.0, 3.5, 2.5)
 
@@ -81,3 +88,64 @@ def test_writer_error_is_raised_on_the_loop_thread():
         for i in range(200):
             w.submit(i)
         w.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# Background threads below the loop's priority (runtime.background_nice)
+
+linux_nice = pytest.mark.skipif(not (hasattr(os, "setpriority") and hasattr(threading, "get_native_id")
+                                     and sys.platform.startswith("linux")), reason="per-thread nice values are Linux's")
+
+
+def _nice_of_current_thread() -> int:
+    return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+
+@linux_nice
+def test_lowering_a_thread_priority_changes_that_thread_only():
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    seen = []
+    t = threading.Thread(target=lambda: seen.append((lower_current_thread_priority(3), _nice_of_current_thread())))
+    t.start()
+    t.join()
+    assert seen == [(min(19, base + 3), min(19, base + 3))]
+    assert os.getpriority(os.PRIO_PROCESS, 0) == base  # the calling (loop) thread keeps its priority
+    assert priority_lowering(0) is None
+
+
+@linux_nice
+def test_reader_writer_and_job_threads_run_their_start_hook_on_their_own_thread():
+    main = threading.get_native_id()
+    seen = {}
+
+    def hook(name):
+        return lambda: seen.setdefault(name, (threading.get_native_id(), lower_current_thread_priority(2),
+                                              _nice_of_current_thread()))
+
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    with FramePrefetcher(_dataset(3), 2, hook("reader")) as frames:
+        assert [f.index for f in frames] == [0, 1, 2]
+    w = BackgroundWriter(lambda x: None, 2, hook("writer"))
+    w.submit(1)
+    w.close()
+    jobs = JobThread(lambda job: (job, _nice_of_current_thread()), "test-worker", on_start=hook("worker"))
+    assert jobs.submit(5) and jobs.wait_idle(10)
+    results, error = jobs.take()
+    jobs.close()
+    assert error is None and results == [(5, min(19, base + 2))]
+    inline = JobThread(lambda job: job, "inline", inline=True, on_start=hook("inline"))
+    assert inline.submit(1) and inline.take() == ([1], None)
+    assert set(seen) == {"reader", "writer", "worker"}  # inline runs no thread, so no hook
+    for tid, after, now in seen.values():
+        assert tid != main and after == now == min(19, base + 2)
+    assert os.getpriority(os.PRIO_PROCESS, 0) == base
+
+
+def test_background_nice_is_validated():
+    from objectfusion.config.schema import RuntimeConfig
+
+    assert RuntimeConfig().background_nice == 5
+    with pytest.raises(ValueError, match="background_nice"):
+        RuntimeConfig(background_nice=20)
+    with pytest.raises(ValueError, match="background_nice"):
+        RuntimeConfig(background_nice=-1)

@@ -78,8 +78,16 @@ class RuntimeConfig:
     # Processed frames whose thumbnail and segmentation PNGs wait for the writer thread (bounded:
     # the loop blocks when the writer falls this far behind); 0 = write on the loop's thread.
     write_queue: int = 8
+    # How much lower (a nice increment, Linux) the background threads run than the SLAM loop: the
+    # frame reader, the image writer and the semantic worker (detector, target map), so that they
+    # use mostly the time the loop leaves idle and tracking does not wait for them (see
+    # objectfusion/thread_priority.py). 0 = the loop's priority. A nice value, not threads: on
+    # a machine busy with other programs the background threads also yield to those.
+    background_nice: int = 5
 
     def __post_init__(self) -> None:
+        if not 0 <= int(self.background_nice) <= 19:
+            raise ValueError(f"runtime.background_nice must be in [0, 19], got {self.background_nice}")
         for name in ("torch_threads", "opencv_threads", "onnx_threads", "prefetch_frames", "write_queue"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"runtime.{name} must be >= 0, got {getattr(self, name)}")

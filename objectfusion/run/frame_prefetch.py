@@ -14,7 +14,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
-from typing import Iterable, Iterator, Optional
+from typing import Callable, Iterable, Iterator, Optional
 
 _END = object()
 
@@ -28,8 +28,9 @@ class FramePrefetcher:
     (or call :meth:`close`) so that a loop that stops early also stops the reader.
     """
 
-    def __init__(self, frames: Iterable, depth: int = 4) -> None:
+    def __init__(self, frames: Iterable, depth: int = 4, on_start: Optional[Callable[[], object]] = None) -> None:
         self.depth = int(depth)
+        self._on_start = on_start  # called first on the reader thread (e.g. lowers its priority)
         self.read_ms: list[float] = []
         self.wait_ms: list[float] = []
         self._frames = frames
@@ -51,6 +52,8 @@ class FramePrefetcher:
         return False
 
     def _read(self) -> None:
+        if self._on_start is not None:
+            self._on_start()
         it = iter(self._frames)
         while not self._stop.is_set():
             t0 = time.perf_counter()

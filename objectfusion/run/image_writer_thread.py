@@ -24,8 +24,9 @@ class BackgroundWriter:
     :meth:`submit` because the queue was full (what writing still costs the loop).
     """
 
-    def __init__(self, write: Callable, depth: int = 8) -> None:
+    def __init__(self, write: Callable, depth: int = 8, on_start: Optional[Callable[[], object]] = None) -> None:
         self.depth = int(depth)
+        self._on_start = on_start  # called first on the writer thread (e.g. lowers its priority)
         self.write_ms: list[float] = []
         self.wait_ms: list[float] = []
         self._write = write
@@ -43,6 +44,8 @@ class BackgroundWriter:
         self.write_ms.append((time.perf_counter() - t0) * 1e3)
 
     def _work(self) -> None:
+        if self._on_start is not None:
+            self._on_start()
         while True:
             args = self._queue.get()
             try:

@@ -38,6 +38,7 @@ from objectfusion.run.semantic_channels import store_semantic_channels
 from objectfusion.run.stage_timings import stage_summary
 from objectfusion.run.stop_signals import StopRequest
 from objectfusion.run.thread_budget import apply_thread_budget
+from objectfusion.thread_priority import priority_lowering
 from objectfusion.run_folder.layout import CONFIG_FILE, DETECTIONS_FILE, MAP_FILE, OBJECTS_FILE, SUMMARY_FILE, TRAJECTORY_FILE
 from objectfusion.run_folder.prepare import holds_run, prepare_out_dir, remove_run_files
 from objectfusion.run_folder.read import RunFolder, RunFolderError
@@ -120,8 +121,10 @@ def run(dataset_spec: str, out_dir: str | Path, config: RunConfig, on_frame: Opt
     except OSError as exc:
         raise CheckpointError(f"cannot resume: {exc}") from None
     # Frames are decoded ahead on a reader thread and images written on a writer thread (#15).
-    reader = FramePrefetcher(_frames_from(dataset, progress.frames_done), config.runtime.prefetch_frames)
-    writer = BackgroundWriter(seg.write if seg is not None else None, config.runtime.write_queue)
+    # Both below the loop's priority (runtime.background_nice), as the semantic worker.
+    background = priority_lowering(config.runtime.background_nice)
+    reader = FramePrefetcher(_frames_from(dataset, progress.frames_done), config.runtime.prefetch_frames, background)
+    writer = BackgroundWriter(seg.write if seg is not None else None, config.runtime.write_queue, background)
 
     def emit(processed: list[ProcessedFrame]) -> None:
         for p in processed:
