@@ -78,7 +78,12 @@ def _select_rows(surfel_map: SurfelMap, mask: torch.Tensor | None) -> torch.Tens
         return None
     if mask.shape != (len(surfel_map),) or mask.dtype != torch.bool:
         raise ValueError(f"render: mask must be ({len(surfel_map)},) bool, got {tuple(mask.shape)} {mask.dtype}")
-    return torch.nonzero(mask.to(surfel_map.device)).squeeze(1)
+    mask = mask.to(surfel_map.device)
+    # A mask that selects everything (the whole map is in the active window, as for the first
+    # active_window frames) costs no row list and no gathered copies.
+    if bool(mask.all()):
+        return None
+    return torch.nonzero(mask).squeeze(1)
 
 
 def _gather(x: torch.Tensor, rows: torch.Tensor | None) -> torch.Tensor:
