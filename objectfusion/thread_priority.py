@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 import threading
 
 log = logging.getLogger(__name__)
@@ -25,7 +26,7 @@ log = logging.getLogger(__name__)
 def lower_current_thread_priority(increment: int) -> int:
     """Raise the calling thread's nice value by ``increment`` (>= 0; 0 does nothing). Returns the
     nice value it runs at afterwards (0 where thread priorities cannot be read)."""
-    if increment <= 0 or not hasattr(os, "setpriority") or not hasattr(threading, "get_native_id"):
+    if increment <= 0 or not _per_thread_nice():
         return _nice_of(0)
     tid = threading.get_native_id()
     try:
@@ -33,6 +34,12 @@ def lower_current_thread_priority(increment: int) -> int:
     except OSError as exc:  # e.g. a sandbox that forbids it: the run goes on at the same priority
         log.debug("could not lower the priority of thread %s: %s", threading.current_thread().name, exc)
     return _nice_of(tid)
+
+
+def _per_thread_nice() -> bool:
+    # Only Linux gives each thread its own nice value addressed by its id; elsewhere the same call
+    # would name a process.
+    return sys.platform.startswith("linux") and hasattr(os, "setpriority") and hasattr(threading, "get_native_id")
 
 
 def _nice_of(tid: int) -> int:

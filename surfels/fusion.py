@@ -56,7 +56,8 @@ class SurfelFusion:
         h, w = intrinsics.height, intrinsics.width
         # Per index-map-pixel accumulators, one plane per sum: [sum a (all), sum a (radius ok),
         # a*pos(3), a*normal(3), a*rgb(3), a*radius] x H*W. Planes, because twelve 1-D index_adds
-        # and one dim-1 gather cost about a third of one row-wise (H*W, 12) index_add on a CPU.
+        # and a memset take about half the CPU time of one row-wise (H*W, 12) index_add and a fill
+        # of the touched rows (measured in isolation; the whole fusion step gains about 2 %).
         self._acc = torch.zeros((12, h * w), dtype=torch.float32, device=self.device)
         rng = torch.arange(-fusion.assoc_window, fusion.assoc_window + 1, device=self.device)
         ov, ou = torch.meshgrid(rng, rng, indexing="ij")
