@@ -1065,12 +1065,17 @@ runtime:
   # Processed frames whose thumbnail and segmentation PNGs wait for the writer thread (bounded:
   # the loop blocks when the writer falls this far behind); 0 = write on the loop's thread.
   write_queue: 8
-  # How much lower (a nice increment, Linux) the background threads run than the SLAM loop: the
-  # frame reader, the image writer and the semantic worker (detector, target map), so that they
-  # use mostly the time the loop leaves idle and tracking does not wait for them (see
-  # objectfusion/thread_priority.py). 0 = the loop's priority. A nice value, not threads: on a
-  # machine busy with other programs the background threads also yield to those.
+  # How much lower (a nice increment, Linux) the frame reader and the image writer run than the
+  # SLAM loop, so that they use mostly the time the loop leaves idle (see
+  # objectfusion/thread_priority.py); their bounded queues keep them from falling behind (TUM
+  # sample under load average 23-30: the loop waited 0.6 ms per frame for the reader at 5, 0.5 at
+  # 0). 0 = the loop's priority.
   background_nice: 5
+  # The same for the semantic worker (detector, target-map update). 0 by default: on a machine
+  # busy with other programs a lowered worker also yields to those, finishes fewer keyframes and
+  # finds fewer objects (TUM sample, 100 frames, load average 28: 12 processed frames and 8
+  # objects at 5, 25 and 11 at 0).
+  semantic_nice: 0
 
 # Checkpoints of the whole run state, for ``objectfusion run --resume``.
 checkpoint:

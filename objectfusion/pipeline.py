@@ -113,7 +113,7 @@ class ObjectFusionPipeline:
             self.selector = FrameSelector(d, intrinsics)
             self.worker = SemanticWorker(self.scheduler, self.targets, intrinsics, d.asynchronous,
                                          follow_up=self._observe,
-                                         on_start=priority_lowering(config.runtime.background_nice))
+                                         on_start=priority_lowering(config.runtime.semantic_nice))
             self.surfel_ids = SurfelIds() if d.asynchronous else None
         self.labeller = SemanticLabeller(config.labelling)
         # Pixels of detected people, pets, ... are left out of tracking and fusion (issue 12).

@@ -144,8 +144,8 @@ def test_reader_writer_and_job_threads_run_their_start_hook_on_their_own_thread(
 def test_background_nice_is_validated():
     from objectfusion.config.schema import RuntimeConfig
 
-    assert RuntimeConfig().background_nice == 5
+    assert (RuntimeConfig().background_nice, RuntimeConfig().semantic_nice) == (5, 0)
     with pytest.raises(ValueError, match="background_nice"):
         RuntimeConfig(background_nice=20)
-    with pytest.raises(ValueError, match="background_nice"):
-        RuntimeConfig(background_nice=-1)
+    with pytest.raises(ValueError, match="semantic_nice"):
+        RuntimeConfig(semantic_nice=-1)

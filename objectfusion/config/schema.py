@@ -78,16 +78,22 @@ class RuntimeConfig:
     # Processed frames whose thumbnail and segmentation PNGs wait for the writer thread (bounded:
     # the loop blocks when the writer falls this far behind); 0 = write on the loop's thread.
     write_queue: int = 8
-    # How much lower (a nice increment, Linux) the background threads run than the SLAM loop: the
-    # frame reader, the image writer and the semantic worker (detector, target map), so that they
-    # use mostly the time the loop leaves idle and tracking does not wait for them (see
-    # objectfusion/thread_priority.py). 0 = the loop's priority. A nice value, not threads: on
-    # a machine busy with other programs the background threads also yield to those.
+    # How much lower (a nice increment, Linux) the frame reader and the image writer run than the
+    # SLAM loop, so that they use mostly the time the loop leaves idle (see
+    # objectfusion/thread_priority.py); their bounded queues keep them from falling behind (TUM
+    # sample under load average 23-30: the loop waited 0.6 ms per frame for the reader at 5, 0.5
+    # at 0). 0 = the loop's priority.
     background_nice: int = 5
+    # The same for the semantic worker (detector, target-map update). 0 by default: on a machine
+    # busy with other programs a lowered worker also yields to those, finishes fewer keyframes
+    # and finds fewer objects (TUM sample, 100 frames, load average 28: 12 processed frames and 8
+    # objects at 5, 25 and 11 at 0).
+    semantic_nice: int = 0
 
     def __post_init__(self) -> None:
-        if not 0 <= int(self.background_nice) <= 19:
-            raise ValueError(f"runtime.background_nice must be in [0, 19], got {self.background_nice}")
+        for name in ("background_nice", "semantic_nice"):
+            if not 0 <= int(getattr(self, name)) <= 19:
+                raise ValueError(f"runtime.{name} must be in [0, 19], got {getattr(self, name)}")
         for name in ("torch_threads", "opencv_threads", "onnx_threads", "prefetch_frames", "write_queue"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"runtime.{name} must be >= 0, got {getattr(self, name)}")

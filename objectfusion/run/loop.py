@@ -121,7 +121,7 @@ def run(dataset_spec: str, out_dir: str | Path, config: RunConfig, on_frame: Opt
     except OSError as exc:
         raise CheckpointError(f"cannot resume: {exc}") from None
     # Frames are decoded ahead on a reader thread and images written on a writer thread (#15).
-    # Both below the loop's priority (runtime.background_nice), as the semantic worker.
+    # Both below the loop's priority (runtime.background_nice; the semantic worker's is runtime.semantic_nice).
     background = priority_lowering(config.runtime.background_nice)
     reader = FramePrefetcher(_frames_from(dataset, progress.frames_done), config.runtime.prefetch_frames, background)
     writer = BackgroundWriter(seg.write if seg is not None else None, config.runtime.write_queue, background)
