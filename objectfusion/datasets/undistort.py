@@ -13,7 +13,11 @@ p2 0.0026, k3 1.1633, Sturm et al. 2012): the radius is 2 % too large halfway to
 6.5 % at the corner, so the undistorted-pinhole reading makes the scene and the trajectory a few
 per cent too large. Measured on tum_fr1_xyz_250 (SurfelSLAM, default config): ATE 14.0 mm without
 undistortion (the best similarity alignment rescales the trajectory by 0.968), 12.3 mm with it
-(scale 0.990).
+(scale 0.990). TUM's own page recommends the uncorrected ROS defaults because undistorting
+the pre-registered depth "is not trivial"; nearest-neighbour resampling of depth with the colour
+camera's map is the simple reading of that registration, and it is the one measured here.
+Published TUM figures are mostly without undistortion: compare them with ``dataset.undistort:
+false``.
 """
 
 from __future__ import annotations

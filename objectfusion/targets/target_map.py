@@ -556,7 +556,8 @@ class GlobalTargetMap:
 
     def _never_together(self, ts: list[Target]) -> np.ndarray:
         """(N, N) bool for ``merge_exclusive``: targets i and j were each confirmed by CNN boxes
-        but never both in one processed frame (all False when the rule is off)."""
+        but rarely both in one processed frame (in at most ``exclusive_max_together`` of the frames
+        of the less often boxed one); all False when the rule is off."""
         n = len(ts)
         if not self.config.merge_exclusive:
             return np.zeros((n, n), dtype=bool)
@@ -725,7 +726,10 @@ def target_map_state(tm: GlobalTargetMap) -> dict:
 def load_target_map_state(tm: GlobalTargetMap, state: dict) -> None:
     """Restore :func:`target_map_state` into ``tm``; raises ValueError/KeyError/TypeError on a malformed state."""
     targets: dict[int, Target] = {}
+    # The merge box and the together counts came after the first checkpoints: older ones lack them.
+    added_later = {"merge_center_w": None, "merge_extent": None, "together": []}
     for d in state["targets"]:
+        d = {**added_later, **d}
         kw = {f.name: d[f.name] for f in fields(Target)}
         kw["box"] = box_from_state(d["box"])
         kw["together"] = [[int(i), int(c)] for i, c in d["together"]]
