@@ -13,28 +13,15 @@ from typing import Iterable, Optional
 
 import numpy as np
 
+from detection.class_values import parse_class_values
 from detection.types import Detection
-from detection.vocabulary import COCO80
 
 
 def parse_class_thresholds(entries: Iterable[str]) -> dict[str, float]:
     """{"keyboard": 0.3, ...} from ["keyboard=0.3", ...]; a bad entry or unknown class is an error
     naming the config field."""
-    out: dict[str, float] = {}
-    for e in entries:
-        name, sep, value = str(e).rpartition("=")
-        if not sep or not name:
-            raise ValueError(f"detection.class_score_thresholds: expected 'class=score', got {e!r}")
-        if name not in COCO80:
-            raise ValueError(f"detection.class_score_thresholds: {name!r} is not a COCO-80 class name")
-        try:
-            v = float(value)
-        except ValueError:
-            raise ValueError(f"detection.class_score_thresholds: score of {name!r} is not a number: {value!r}") from None
-        if not 0.0 <= v <= 1.0:
-            raise ValueError(f"detection.class_score_thresholds: score of {name!r} must be in [0, 1], got {v}")
-        out[name] = v
-    return out
+    return parse_class_values(entries, "detection.class_score_thresholds", "score", "score",
+                              lambda v: 0.0 <= v <= 1.0, "in [0, 1]")
 
 
 class ClassThresholdDetector:

@@ -17,7 +17,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from detection.vocabulary import COCO80
+from detection.class_values import parse_class_values
 from objectfusion.targets.prediction import centre_depth
 from surfels.camera import Intrinsics
 
@@ -25,21 +25,8 @@ from surfels.camera import Intrinsics
 def parse_class_sizes(entries: Iterable[str]) -> dict[str, float]:
     """{"mouse": 0.25, ...} from ["mouse=0.25", ...] (metres); a bad entry or an unknown class is
     an error naming the config field."""
-    out: dict[str, float] = {}
-    for e in entries:
-        name, sep, value = str(e).rpartition("=")
-        if not sep or not name:
-            raise ValueError(f"targets.class_max_size_m: expected 'class=metres', got {e!r}")
-        if name not in COCO80:
-            raise ValueError(f"targets.class_max_size_m: {name!r} is not a COCO-80 class name")
-        try:
-            v = float(value)
-        except ValueError:
-            raise ValueError(f"targets.class_max_size_m: size of {name!r} is not a number: {value!r}") from None
-        if not v > 0:
-            raise ValueError(f"targets.class_max_size_m: size of {name!r} must be > 0 metres, got {v}")
-        out[name] = v
-    return out
+    return parse_class_values(entries, "targets.class_max_size_m", "metres", "size",
+                              lambda v: v > 0, "> 0 metres")
 
 
 def implausible_boxes(xywh: np.ndarray, labels: Sequence[str], depth: np.ndarray, intr: Intrinsics,
