@@ -75,6 +75,18 @@ class ClassPriorConfig:
     min_path_detections: int = 2
 
 
+def box_pixels(box, shape: tuple[int, int], grow: float = 0.0) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1): the pixel columns [x0, x1) and rows [y0, y1) that ``box`` (x_left, y_top,
+    width, height in pixels), widened by ``grow`` pixels on every side, covers in an image of
+    ``shape`` (H, W), clipped to it (empty when x1 <= x0 or y1 <= y0)."""
+    h, w = shape
+    x0 = int(max(0, np.floor(box.x_left - grow)))
+    y0 = int(max(0, np.floor(box.y_top - grow)))
+    x1 = int(min(w, np.ceil(box.x_left + box.width + grow)))
+    y1 = int(min(h, np.ceil(box.y_top + box.height + grow)))
+    return x0, y0, x1, y1
+
+
 def object_depth(depth: np.ndarray, x0: int, y0: int, x1: int, y1: int, config: ClassPriorConfig) -> float | None:
     """The depth (metres) of the object boxed by pixel columns [x0, x1) and rows [y0, y1) of
     ``depth`` (HxW float32 metres, 0 = none), or None when its central part has no depth.
@@ -131,10 +143,7 @@ def class_prior_mask(boxes, depth: np.ndarray, config: ClassPriorConfig, grow: f
     for b in boxes:
         if b.label not in classes or b.score < config.min_score:
             continue
-        x0 = int(max(0, np.floor(b.x_left - grow)))
-        y0 = int(max(0, np.floor(b.y_top - grow)))
-        x1 = int(min(w, np.ceil(b.x_left + b.width + grow)))
-        y1 = int(min(h, np.ceil(b.y_top + b.height + grow)))
+        x0, y0, x1, y1 = box_pixels(b, (h, w), grow)
         if x1 <= x0 or y1 <= y0:
             continue
         z_obj = object_depth(depth, x0, y0, x1, y1, config)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from surfels.camera import Intrinsics
-from objectfusion.dynamic.class_prior import ClassPriorConfig, object_depth
+from objectfusion.dynamic.class_prior import ClassPriorConfig, box_pixels, object_depth
 
 
 def box_position(box, depth: np.ndarray, T_wc: np.ndarray, intrinsics: Intrinsics, config: ClassPriorConfig) -> np.ndarray | None:
@@ -28,9 +28,7 @@ def box_position(box, depth: np.ndarray, T_wc: np.ndarray, intrinsics: Intrinsic
     (:func:`objectfusion.dynamic.class_prior.object_depth`: the depth mode the box contains, not
     an occluder in front nor the wall behind), back-projected and moved to the world.
     """
-    h, w = depth.shape
-    x0, y0 = int(max(0, np.floor(box.x_left))), int(max(0, np.floor(box.y_top)))
-    x1, y1 = int(min(w, np.ceil(box.x_left + box.width))), int(min(h, np.ceil(box.y_top + box.height)))
+    x0, y0, x1, y1 = box_pixels(box, depth.shape)
     if x1 <= x0 or y1 <= y0:
         return None
     z_obj = object_depth(depth, x0, y0, x1, y1, config)
