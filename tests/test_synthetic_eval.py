@@ -1,5 +1,6 @@
 """The evaluation-only generator (objectfusion.synthetic_eval): seeds, determinism, ground truth."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -59,3 +60,23 @@ def test_synth_command_writes_an_evaluation_scene(tmp_path):
     assert len(gt.boxes(0)) > 0 and gt.class_mask(2).shape == (480, 640)
     with pytest.raises(SystemExit, match="9000..9999"):
         main(["synth", str(tmp_path / "x"), "--scene", "eval-orbit", "--seed", "5", "-q"])
+
+
+def test_the_scene_does_not_depend_on_opencvs_thread_count():
+    # other parts of a process (the run's thread budget) set cv2's thread count; the frames of
+    # a seed must not change with it
+    before = cv2.getNumThreads()
+    try:
+        frames = []
+        for n in (1, 2):
+            cv2.setNumThreads(n)
+            frames.append(EvalSequence("orbit", frames=40, seed=EVAL_SEEDS.start, width=160, height=120)[20])
+    finally:
+        cv2.setNumThreads(before)
+    assert np.array_equal(frames[0].color, frames[1].color) and np.array_equal(frames[0].depth, frames[1].depth)
+    rng = np.random.default_rng(5)
+    t = tileable_cell_noise(rng, 16, cells=1)
+    # one feature point: the texel farthest from it (with wrap-around) is 8 rows and 8 columns away
+    r, c = np.unravel_index(np.argmax(t), t.shape)
+    p = np.unravel_index(np.argmin(t), t.shape)
+    assert {(int(r) - int(p[0])) % 16, (int(c) - int(p[1])) % 16} == {8}

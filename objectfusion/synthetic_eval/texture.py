@@ -10,8 +10,8 @@ differs; the colour still depends only on the surface point, never on the view.
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from objectfusion.synthetic.shapes import Material
 from objectfusion.synthetic.texture import ProceduralTexture
@@ -20,17 +20,19 @@ from objectfusion.synthetic.texture import ProceduralTexture
 def tileable_cell_noise(rng: np.random.Generator, size: int, cells: int) -> np.ndarray:
     """size x size float32 tileable cellular noise, histogram-equalised to [0, 1].
 
-    ``cells`` random feature points in the tile; each texel's value is its distance to the
-    nearest one, with wrap-around (the tile is laid out 3x3 and the centre copy kept), computed by
-    OpenCV's exact Euclidean distance transform.
+    ``cells`` random feature points in the tile; each texel's value is its Euclidean distance (in
+    texels) to the nearest one with wrap-around, from a periodic k-d tree (scipy's ``boxsize``).
+    The same seed gives the same tile on any machine and thread count. (OpenCV's precise distance
+    transform gave a different tile under ``cv2.setNumThreads(1)`` than with several threads,
+    so a scene's colours depended on what had set OpenCV's thread count before it was built.)
     """
-    mask = np.full((size, size), 255, np.uint8)
     pts = rng.integers(0, size, (cells, 2))
-    mask[pts[:, 0], pts[:, 1]] = 0
-    big = np.tile(mask, (3, 3))
-    dist = cv2.distanceTransform(big, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[size : 2 * size, size : 2 * size]
+    tree = cKDTree(pts.astype(np.float64), boxsize=float(size))
+    rows, cols = np.mgrid[0:size, 0:size]
+    dist, _ = tree.query(np.stack([rows.ravel(), cols.ravel()], axis=1).astype(np.float64), k=1, workers=1)
+    dist = dist.astype(np.float32)
     ranks = np.empty(dist.size, dtype=np.float32)
-    ranks[np.argsort(dist, axis=None, kind="stable")] = np.linspace(0.0, 1.0, dist.size, dtype=np.float32)
+    ranks[np.argsort(dist, kind="stable")] = np.linspace(0.0, 1.0, dist.size, dtype=np.float32)
     return ranks.reshape(size, size)
 
 
