@@ -261,6 +261,16 @@ slam:
     # wavelength left, so coarser levels reach farther). 2: from 160x120 down to 40x30 for 640x480
     # frames.
     prealign_extra_levels: 2
+    # Where a frame's colour and depth images were taken at different instants (their own
+    # timestamps, RGBDFrame.extras "color_timestamp" / "depth_timestamp"; TUM fr1/fr2's Kinect
+    # streams are not synchronised and the benchmark pairs images up to 20 ms apart), compare the
+    # colour image from where the camera was when it took it: the photometric term moves each live
+    # point by the constant-velocity motion over the colour-minus-depth time gap
+    # (surfels.tracking.color_time_motion) before projecting it, while ICP and the estimated pose
+    # stay at the depth instant (the frame's timestamp by default, dataset.timestamp). Otherwise
+    # the photometric term pulls the depth-instant pose towards the colour instant. No effect
+    # where the stamps agree (synthetic scenes, registered RealSense frames).
+    color_time_compensation: true
     # Initial pose for the next frame: "constant_velocity" (repeat the last motion) or "identity"
     # (last pose).
     init: constant_velocity
@@ -508,6 +518,27 @@ slam:
     # The inactive model needs at least this many stable surfels before any try (nothing to close
     # on).
     min_inactive_surfels: 2000
+    # Register against the oldest inactive surfaces in view only: those last updated (map ``t``)
+    # at most this many active windows (map.active_window frames) after the oldest of them (the
+    # inactive_epoch_quantile of the visible inactive surfels' last-update times); surfaces that
+    # went inactive within one window of each other went out of view together. 0 = every inactive
+    # surface in view (ElasticFusion). Why: a drifting tracker drags the active map along while it
+    # sees it, so each piece of the inactive model carries the drift of the time it went inactive,
+    # and the pieces in one view disagree. On the synthetic drift loop
+    # (bench/bench_loop_closure.py, 80 frames of drift) the inactive view at the loop's end holds
+    # pieces 29-80 frames of drift away from the truth (median 70, the active model 80):
+    # registered to all of them the model stops at a 12-14 mm residual, 3-6 mm from where it
+    # started and farther from the truth; registered to the oldest piece (one active window of
+    # ages) it moves 17-23 mm, to 9-13 mm from the truth (from 31), at an 8 mm residual. The
+    # oldest piece has drifted least, and pieces that went inactive together agree with each
+    # other.
+    inactive_epoch_windows: 1.0
+    # Which low quantile of the visible inactive surfels' last-update times is "the oldest" (a few
+    # stray old surfels do not pick the epoch).
+    inactive_epoch_quantile: 0.05
+    # The epoch's surfaces must cover at least this fraction of the render's pixels (the whole
+    # inactive view passes min_inactive_coverage first); the conditioning test guards the rest.
+    min_epoch_coverage: 0.05
     # Registration acceptance, relative to the trusted tracked frames' medians (the reference of
     # surfels.tracking_quality). Inliers among the pairs that associated, as a multiple of the
     # reference: lower than tracking's, because the inactive model is only part of the view and
@@ -525,18 +556,20 @@ slam:
     # Floors of the residual tests (metres; intensity in [0, 1]), as tracking's
     # (surfels.tracking_quality). The inactive model is made of pieces that went inactive at
     # different times, each carrying the drift of its time, so even a right registration leaves
-    # their spread as residual (synthetic loop drifting 0.03 deg + 0.3 mm per frame: 1.0-1.25 cm
-    # and 0.026-0.043 at corrections of 2-5 cm / 1.3-1.7 deg matching the injected drift); but
-    # raising the floor to 1.5 cm let through a closure that raised the ATE (10.4 -> 25.3 mm), so
-    # the strict floors stay.
+    # their spread as residual; but raising the floor to 1.5 cm let through a global closure that
+    # raised the ATE (synthetic drift loop 10.4 -> 25.3 mm), and 1 cm one that slid 12 cm along a
+    # smooth wall from a keyframe's PnP pose (tests/test_loop_closure.py's panning room), so the
+    # strict floors stay for global closures.
     icp_rmse_floor_m: 0.005
-    # Floors of the residual tests (metres; intensity in [0, 1]), as tracking's
-    # (surfels.tracking_quality). The inactive model is made of pieces that went inactive at
-    # different times, each carrying the drift of its time, so even a right registration leaves
-    # their spread as residual (synthetic loop drifting 0.03 deg + 0.3 mm per frame: 1.0-1.25 cm
-    # and 0.026-0.043 at corrections of 2-5 cm / 1.3-1.7 deg matching the injected drift); but
-    # raising the floor to 1.5 cm let through a closure that raised the ATE (10.4 -> 25.3 mm), so
-    # the strict floors stay.
+    # The ICP floor of local model-to-model closures (local_registration "model"), which start at
+    # the tracked pose, may correct at most max_local_correction_* and must bring the two models
+    # together (max_residual_ratio): registered to one epoch of the inactive model (synthetic
+    # drift loop) a right registration leaves 7-9 mm of residual, the drift within the epoch.
+    local_icp_rmse_floor_m: 0.01
+    # The ICP floor of local model-to-model closures (local_registration "model"), which start at
+    # the tracked pose, may correct at most max_local_correction_* and must bring the two models
+    # together (max_residual_ratio): registered to one epoch of the inactive model (synthetic
+    # drift loop) a right registration leaves 7-9 mm of residual, the drift within the epoch.
     rgb_rmse_floor: 0.05
     # Smallest eigenvalue of the Jacobi-scaled 6x6 system (unit-free, eigenvalues sum to 6):
     # stricter than tracking's 1e-3, since a closure moves the whole map; correct TUM and
@@ -578,6 +611,16 @@ slam:
     global_max_dissimilarity: 0.3
     # Keyframes retrieved per global check.
     global_top_k: 2
+    # Which time of a surfel orders the deformation graph (its nodes, each surfel's time window,
+    # the pose history): "updated" = when it was last fused (map ``t``), "created" = when it was
+    # first (``t0``, ElasticFusion). A drifting tracker drags the active map along while it sees
+    # it, so a surfel carries the drift of the last frame that fused it: the old surface that the
+    # camera kept seeing until late has drifted as late surfaces have, whatever its creation time,
+    # and a pose at frame k drifted as the surfels last fused at k did. On the synthetic drift
+    # loop every closure with "created" was rejected (the active copy of a surface created at the
+    # start and its inactive copy share graph nodes, so the graph cannot move one onto the other:
+    # "deformation misses its constraints").
+    graph_time: updated
 
     # Sampling, connectivity and optimisation of the deformation graph.
     deformation:

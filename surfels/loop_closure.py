@@ -35,7 +35,7 @@ trusted tracked frames, :meth:`surfels.tracking_quality.TrackingMonitor.referenc
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -77,6 +77,27 @@ class LoopClosureConfig:
     min_inactive_coverage: float = 0.25
     # The inactive model needs at least this many stable surfels before any try (nothing to close on).
     min_inactive_surfels: int = 2000
+    # Register against the oldest inactive surfaces in view only: those last updated (map ``t``)
+    # at most this many active windows (map.active_window frames) after the oldest of them (the
+    # inactive_epoch_quantile of the visible inactive surfels' last-update times); surfaces
+    # that went inactive within one window of each other went out of view together. 0 = every
+    # inactive surface in view (ElasticFusion). Why: a drifting tracker drags the active map along while it sees it, so
+    # each piece of the inactive model carries the drift of the time it went inactive, and the
+    # pieces in one view disagree. On the synthetic drift loop (bench/bench_loop_closure.py, 80
+    # frames of drift) the inactive view at the loop's end holds pieces 29-80 frames of drift
+    # away from the truth (median 70, the active model 80): registered to all of them the model
+    # stops at a 12-14 mm residual, 3-6 mm from where it started and farther from the truth;
+    # registered to the oldest piece (one active window of ages) it moves 17-23 mm, to 9-13 mm
+    # from the truth (from 31), at an 8 mm residual. The oldest piece has drifted least, and
+    # pieces that went inactive together agree with each other.
+    inactive_epoch_windows: float = 1.0
+    # Which low quantile of the visible inactive surfels' last-update times is "the oldest" (a
+    # few stray old surfels do not pick the epoch).
+    inactive_epoch_quantile: float = 0.05
+    # The epoch's surfaces must cover at least this fraction of the render's pixels (the whole
+    # inactive view passes min_inactive_coverage first); the conditioning test guards the rest.
+    min_epoch_coverage: float = 0.05
+
     # Registration acceptance, relative to the trusted tracked frames' medians (the reference of
     # surfels.tracking_quality). Inliers among the pairs that associated, as a multiple of the
     # reference: lower than tracking's, because the inactive model is only part of the view and
@@ -92,11 +113,16 @@ class LoopClosureConfig:
     # Floors of the residual tests (metres; intensity in [0, 1]), as tracking's
     # (surfels.tracking_quality). The inactive model is made of pieces that went inactive at
     # different times, each carrying the drift of its time, so even a right registration leaves
-    # their spread as residual (synthetic loop drifting 0.03 deg + 0.3 mm per frame: 1.0-1.25 cm
-    # and 0.026-0.043 at corrections of 2-5 cm / 1.3-1.7 deg matching the injected drift); but
-    # raising the floor to 1.5 cm let through a closure that raised the ATE (10.4 -> 25.3 mm), so
-    # the strict floors stay.
+    # their spread as residual; but raising the floor to 1.5 cm let through a global closure that
+    # raised the ATE (synthetic drift loop 10.4 -> 25.3 mm), and 1 cm one that slid 12 cm along a
+    # smooth wall from a keyframe's PnP pose (tests/test_loop_closure.py's panning room), so the
+    # strict floors stay for global closures.
     icp_rmse_floor_m: float = 0.005
+    # The ICP floor of local model-to-model closures (local_registration "model"), which start at
+    # the tracked pose, may correct at most max_local_correction_* and must bring the two models
+    # together (max_residual_ratio): registered to one epoch of the inactive model (synthetic
+    # drift loop) a right registration leaves 7-9 mm of residual, the drift within the epoch.
+    local_icp_rmse_floor_m: float = 0.01
     rgb_rmse_floor: float = 0.05
     # Smallest eigenvalue of the Jacobi-scaled 6x6 system (unit-free, eigenvalues sum to 6):
     # stricter than tracking's 1e-3, since a closure moves the whole map; correct TUM and
@@ -134,6 +160,16 @@ class LoopClosureConfig:
     global_max_dissimilarity: float = 0.3
     # Keyframes retrieved per global check.
     global_top_k: int = 2
+    # Which time of a surfel orders the deformation graph (its nodes, each surfel's time window,
+    # the pose history): "updated" = when it was last fused (map ``t``), "created" = when it was
+    # first (``t0``, ElasticFusion). A drifting tracker drags the active map along while it sees
+    # it, so a surfel carries the drift of the last frame that fused it: the old surface that the
+    # camera kept seeing until late has drifted as late surfaces have, whatever its creation
+    # time, and a pose at frame k drifted as the surfels last fused at k did. On the synthetic
+    # drift loop every closure with "created" was rejected (the active copy of a surface created
+    # at the start and its inactive copy share graph nodes, so the graph cannot move one onto the
+    # other: "deformation misses its constraints").
+    graph_time: Literal["updated", "created"] = "updated"
     deformation: DeformationGraphConfig = field(default_factory=DeformationGraphConfig)
 
 
@@ -220,6 +256,7 @@ class LoopCloser:
         self.pending: list[MapDeformation] = []
         """Deformations applied since the last :meth:`pop_deformations`."""
         self.stats = {"local_checks": 0, "global_checks": 0}
+        self._reg_tracker = None
 
     def pop_deformations(self) -> list[MapDeformation]:
         out, self.pending = self.pending, []
@@ -287,6 +324,17 @@ class LoopCloser:
 
     # ------------------------------------------------------------------------------------------
 
+    def _tracker(self, slam):
+        """The SLAM's tracker without its inlier-count failure tests: the old surface covers only
+        part of the view, so the fraction of the source it explains is small by nature; the
+        closure tests of :meth:`_register` judge the inliers against what the old surface covers."""
+        if self._reg_tracker is None:
+            from surfels.tracking import FrameToModelTracker
+
+            tc = slam._tracker.config  # the schedule for this camera's width
+            self._reg_tracker = FrameToModelTracker(slam.intrinsics, replace(tc, min_inliers=6, min_inlier_ratio=0.0))
+        return self._reg_tracker
+
     def _register(self, slam, frame, depth_f, color_f, start: np.ndarray, inactive, exclude, model_source: bool = False):
         """(tracking result, inactive render at ``start``) or (None, reason). ``model_source``:
         register the active model prediction at ``start`` instead of the live frame."""
@@ -296,6 +344,16 @@ class LoopCloser:
         covered = int((render.index >= 0).sum())
         if covered < cfg.min_inactive_coverage * render.index.numel():
             return None, _NO_VIEW
+        target = inactive
+        if cfg.inactive_epoch_windows > 0:
+            # The oldest piece of the inactive view only (see inactive_epoch_frames).
+            t_seen = slam.map.t[render.index[render.index >= 0]].to(torch.float64)
+            t_lo = float(torch.quantile(t_seen, cfg.inactive_epoch_quantile))
+            target = inactive & (slam.map.t <= t_lo + cfg.inactive_epoch_windows * slam.config.map.active_window)
+            render = render_map(slam.map, start, K_r, mask=target, splat_max=rc.view_splat_max)
+            covered = int((render.index >= 0).sum())
+            if covered < cfg.min_epoch_coverage * render.index.numel():
+                return None, _NO_VIEW
         if model_source:
             # The active model prediction (stable surfels first, hole-free) as the "live" frame:
             # its depth and colour at the render resolution, which is a level of the tracker's
@@ -303,10 +361,10 @@ class LoopCloser:
             thr = slam.config.map.confidence_threshold if rc.stable_first else None
             act = render_map(slam.map, start, K_r, mask=slam.active_mask(), splat_max=rc.view_splat_max, stable_confidence=thr)
             level = slam._tracker.model_level(act)
-            res = slam._tracker.track(act.depth, act.color, render, start, level=level)
+            res = self._tracker(slam).track(act.depth, act.color, render, start, level=level)
         else:
             act = None
-            res = slam._track(frame, depth_f, color_f, render, start, exclude)
+            res = slam._track(frame, depth_f, color_f, render, start, exclude, self._tracker(slam))
         if not res.ok:
             return None, f"registration failed ({res.reason})"
         s, ref = res.stats, slam._monitor.reference()
@@ -315,13 +373,14 @@ class LoopCloser:
             return None, "few inliers among associations"
         if s["inliers"] < cfg.min_covered_inliers * covered:
             return None, "little of the inactive view explained"
-        if "icp_rmse_m" in ref and s["icp_rmse_m"] > max(cfg.icp_rmse_floor_m, cfg.max_relative_icp_rmse * ref["icp_rmse_m"]):
+        floor = cfg.local_icp_rmse_floor_m if model_source else cfg.icp_rmse_floor_m
+        if "icp_rmse_m" in ref and s["icp_rmse_m"] > max(floor, cfg.max_relative_icp_rmse * ref["icp_rmse_m"]):
             return None, "high icp residual"
         if "rgb_rmse" in ref and s["rgb_rmse"] > max(cfg.rgb_rmse_floor, cfg.max_relative_rgb_rmse * ref["rgb_rmse"]):
             return None, "high photometric residual"
         if not s["min_eigenvalue"] >= cfg.min_eigenvalue:
             return None, "ill-conditioned"
-        return (res, render, act), ""
+        return (res, render, act, target), ""
 
     def _try(self, slam, frame, depth_f, color_f, pose, start, now, inactive, exclude, kind: str, keyframe: int):
         """(new pose, None) after an accepted closure, or (pose, reason it was not)."""
@@ -331,7 +390,7 @@ class LoopCloser:
                                   model_source=kind == "local" and cfg.local_registration == "model")
         if out is None:
             return pose, why
-        res, inactive_render, act = out
+        res, inactive_render, act, inactive = out  # inactive: the surfels registered to
         T_new = np.asarray(res.T_wc, dtype=np.float64)
         H = T_new @ np.linalg.inv(pose)
         dt, dr = _correction(H)
@@ -354,27 +413,38 @@ class LoopCloser:
         # Constraints: the active model in view moves by H; the inactive model in view stays.
         K_r = slam._tracking_render_intrinsics()
         act = slam.render_active(pose, K_r)
+        if kind == "global" and cfg.max_residual_ratio < 1.0:
+            # The same test for a correction proposed from a keyframe: it must bring the active
+            # model seen from here onto the old surface (a registration that slid along a
+            # featureless wall from a wrong PnP pose fits the wall, not the two copies).
+            tc = slam.config.tracking
+            here = render_map(smap, pose, K_r, mask=inactive, splat_max=slam.config.render.view_splat_max)
+            before, _ = alignment_rmse(act, here, np.eye(4), tc.dist_threshold_m, tc.normal_threshold_deg)
+            after, _ = alignment_rmse(act, here, H, tc.dist_threshold_m, tc.normal_threshold_deg)
+            if before == before and not after <= cfg.max_residual_ratio * before:
+                return pose, "correction does not bring the models together"
         st = max(1, cfg.constraint_stride)
         a_idx = act.index[::st, ::st]
         a_ok = a_idx >= 0
         src_a = act.vertex[::st, ::st][a_ok].double().cpu().numpy()
-        t_a = smap.t0[a_idx[a_ok]].cpu().numpy()
+        times = smap.t if cfg.graph_time == "updated" else smap.t0
+        t_a = times[a_idx[a_ok]].cpu().numpy()
         # the inactive model seen from the corrected pose (where the live frame registered)
         pin_render = render_map(smap, T_new, K_r, mask=inactive, splat_max=slam.config.render.view_splat_max)
         p_idx = pin_render.index[::st, ::st]
         p_ok = p_idx >= 0
         pins = pin_render.vertex[::st, ::st][p_ok].double().cpu().numpy()
-        t_p = smap.t0[p_idx[p_ok]].cpu().numpy()
+        t_p = times[p_idx[p_ok]].cpu().numpy()
         if len(src_a) < 10 or len(pins) < 10:
             return pose, "too few constraints"
         dst_a = src_a @ H[:3, :3].T + H[:3, 3]
-        graph = DeformationGraph(smap.position.double().cpu().numpy(), smap.t0.cpu().numpy(), cfg.deformation)
+        graph = DeformationGraph(smap.position.double().cpu().numpy(), times.cpu().numpy(), cfg.deformation)
         err = graph.optimise(np.concatenate([src_a, pins]), np.concatenate([dst_a, pins]), np.concatenate([t_a, t_p]))
         if not err <= cfg.max_constraint_error_m:
             return pose, "deformation misses its constraints"
         # Apply: surfels, pose history, keyframes.
         old = smap.position.clone()
-        new_pos, new_n = graph.deform(smap.position, smap.t0, normals=smap.normal)
+        new_pos, new_n = graph.deform(smap.position, times, normals=smap.normal)
         smap.position.copy_(new_pos)
         smap.normal.copy_(new_n)
         slam._deform_history(graph)

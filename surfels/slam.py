@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from itertools import islice
 
 import cv2
 import numpy as np
@@ -170,9 +171,10 @@ class SurfelSLAM:
         """One tracking solve; ``exclude`` (HxW bool at the fusion resolution, or None): pixels
         left out (their depth is treated as missing). tracker: None = the SLAM's own."""
         tracker = self._tracker if tracker is None else tracker
+        T_dc = self._color_motion(frame)
         if self._track_level:
             d = depth_f if exclude is None else np.where(exclude, 0.0, depth_f).astype(np.float32)
-            return tracker.track(d, color_f, render, T_init, level=self._track_level)
+            return tracker.track(d, color_f, render, T_init, level=self._track_level, color_motion=T_dc)
         d = frame.depth
         if exclude is not None:
             f = 2**self._fuse_levels
@@ -180,7 +182,22 @@ class SurfelSLAM:
             full = np.zeros(d.shape, bool)
             full[: big.shape[0], : big.shape[1]] = big[: d.shape[0], : d.shape[1]]
             d = np.where(full, 0.0, d).astype(np.float32)
-        return tracker.track(d, frame.color, render, T_init)
+        return tracker.track(d, frame.color, render, T_init, color_motion=T_dc)
+
+    def _color_motion(self, frame: RGBDFrame) -> np.ndarray | None:
+        """The camera at the frame's colour instant in its frame at the depth instant (4x4), from
+        the frame's own image stamps and the motion model; None where they coincide or are not
+        known (``tracking.color_time_compensation``, surfels.tracking.color_time_motion)."""
+        from surfels.tracking import color_time_motion
+
+        t_c, t_d = frame.extras.get("color_timestamp"), frame.extras.get("depth_timestamp")
+        if not self.config.tracking.color_time_compensation or t_c is None or t_d is None or len(self._good_poses) < 2:
+            return None
+        # The last two fused poses are the last two frames stepped with ok (in order).
+        stamps = list(islice((t for t, ok in zip(reversed(self._timestamps), reversed(self._ok)) if ok), 2))[::-1]
+        if len(stamps) < 2:
+            return None
+        return color_time_motion(self._good_poses[-2:], stamps, t_d, t_c)
 
     def _resolve(self, frame: RGBDFrame, depth_f: np.ndarray, color_f: np.ndarray, render: MapRender, init: np.ndarray,
                  first, exclude: np.ndarray):

@@ -148,6 +148,16 @@ class TrackingConfig:
     # wavelength left, so coarser levels reach farther). 2: from 160x120 down to 40x30 for
     # 640x480 frames.
     prealign_extra_levels: int = 2
+    # Where a frame's colour and depth images were taken at different instants (their own
+    # timestamps, RGBDFrame.extras "color_timestamp" / "depth_timestamp"; TUM fr1/fr2's Kinect
+    # streams are not synchronised and the benchmark pairs images up to 20 ms apart), compare the
+    # colour image from where the camera was when it took it: the photometric term moves each
+    # live point by the constant-velocity motion over the colour-minus-depth time gap
+    # (surfels.tracking.color_time_motion) before projecting it, while ICP and the estimated pose
+    # stay at the depth instant (the frame's timestamp by default, dataset.timestamp). Otherwise
+    # the photometric term pulls the depth-instant pose towards the colour instant. No effect
+    # where the stamps agree (synthetic scenes, registered RealSense frames).
+    color_time_compensation: bool = True
     # Initial pose for the next frame: "constant_velocity" (repeat the last motion) or "identity" (last pose).
     init: Literal["constant_velocity", "identity"] = "constant_velocity"
     # A frame with fewer valid depth pixels than this (at full resolution) fails with "no depth".
@@ -283,6 +293,33 @@ def predict_initial_pose(prev_poses: list[np.ndarray] | np.ndarray, mode: str = 
         return last.copy()
     before = np.asarray(prev_poses[-2], dtype=np.float64)
     return last @ (np.linalg.inv(before) @ last)
+
+
+def color_time_motion(prev_poses: list[np.ndarray] | np.ndarray, prev_stamps: list[float] | np.ndarray, t_depth: float,
+                      t_color: float, max_gap_s: float = 0.2) -> np.ndarray | None:
+    """Where the camera was when the colour image was taken, in the camera frame at the depth
+    image's instant (4x4 ``T_dc``), under the constant-velocity model of
+    :func:`predict_initial_pose`: the motion between the last two poses (``prev_poses``, oldest
+    first, at ``prev_stamps`` seconds) scaled to ``t_color - t_depth`` seconds (rotation vector and
+    translation scaled alike; exact to first order, and the gaps are a fraction of a frame).
+
+    None when it cannot be known or does not matter: fewer than two poses, equal stamps, or the
+    last two poses more than ``max_gap_s`` apart (no velocity worth extrapolating).
+    """
+    from scipy.spatial.transform import Rotation
+
+    dt = float(t_color) - float(t_depth)
+    if len(prev_poses) < 2 or dt == 0.0:
+        return None
+    span = float(prev_stamps[-1]) - float(prev_stamps[-2])
+    if not 0.0 < span <= max_gap_s:
+        return None
+    M = _rigid_inverse(np.asarray(prev_poses[-2], dtype=np.float64)) @ np.asarray(prev_poses[-1], dtype=np.float64)
+    a = dt / span
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(a * Rotation.from_matrix(M[:3, :3]).as_rotvec()).as_matrix()
+    T[:3, 3] = a * M[:3, 3]
+    return T
 
 
 def _rigid_inverse(T: np.ndarray) -> np.ndarray:
@@ -516,10 +553,11 @@ class FrameToModelTracker:
 
     # ---------------------------------------------------------------- one Gauss-Newton step
 
-    def _linearise(self, live: _LiveLevel, mdl: _ModelLevel, T_rc: np.ndarray):
+    def _linearise(self, live: _LiveLevel, mdl: _ModelLevel, T_rc: np.ndarray, T_dc: np.ndarray | None = None):
         """Normal equations of the current estimate at one level. Returns (H, g, stats); H is None
         when fewer than 6 pairs associate. stats hold 0-dim tensors where a float is costly
-        (see :meth:`_final_stats`)."""
+        (see :meth:`_final_stats`). T_dc: the colour camera at its capture instant in the
+        live (depth) camera's frame (see :meth:`track`'s ``color_motion``), or None (same instant)."""
         cfg = self.config
         dev = live.vertex.device
         K = mdl.intrinsics
@@ -574,6 +612,17 @@ class FrameToModelTracker:
         A77 = _weighted_gram(M, w_icp)
 
         if mdl.photo is not None:
+            if T_dc is not None:
+                # The colour image was taken at another instant than the depth: a live pixel's
+                # intensity belongs to its point seen from the camera at that instant, i.e. moved
+                # by T_dc first (the pixel's depth stands in for the depth at the colour instant).
+                T_c = T_rc @ T_dc
+                Rt_c = np.concatenate([T_c[:3, :3], T_c[:3, 3:4]], axis=1)
+                A_c = torch.as_tensor(np.concatenate([Rt_c, Kp @ Rt_c]), dtype=torch.float32, device=dev)
+                P = torch.addmm(A_c[:, 3:], A_c[:, :3], live.vertex)
+                p = P[:3]
+                inv_z = P[2].clamp(min=1e-6).reciprocal_()
+                uv = P[3:5] * inv_z
             # Bilinear samples of model intensity and (focal-scaled) gradient at the projected
             # live points; only ICP inliers take part (a weight of 0 for the rest).
             grid = torch.empty((1, 1, n_pts, 2), dtype=torch.float32, device=dev)
@@ -610,7 +659,8 @@ class FrameToModelTracker:
 
     # ---------------------------------------------------------------- public API
 
-    def track(self, depth: np.ndarray, color: np.ndarray, model: MapRender, T_init: np.ndarray, level: int = 0) -> TrackingResult:
+    def track(self, depth: np.ndarray, color: np.ndarray, model: MapRender, T_init: np.ndarray, level: int = 0,
+              color_motion: np.ndarray | None = None) -> TrackingResult:
         """Estimate the live frame's T_wc by aligning it to ``model``, starting from ``T_init``.
 
         depth: HxW float32 metres (0 = none); color: HxWx3 uint8 RGB, both of the live frame and of
@@ -620,6 +670,11 @@ class FrameToModelTracker:
             means, e.g. the frame fusion downsampled; :func:`surfels.preprocess.downsample_frame`),
             which skips the tracker's own downsampling; ``level`` must not exceed the finest
             tracked level (``config.finest_level``), since nothing finer can be recovered.
+        color_motion: 4x4 pose of the camera at the colour image's capture instant in the camera
+            frame at the depth image's (``T_dc``), for sensors whose colour and depth are not
+            taken together (TUM fr1/fr2: 10-20 ms apart); see :func:`color_time_motion`. The
+            estimated pose is the depth instant's; the photometric term compares the colour
+            image from where the camera was when it took it. None = same instant.
         """
         t0 = time.perf_counter()
         cfg = self.config
@@ -654,6 +709,9 @@ class FrameToModelTracker:
         live = self._live_pyramid(d, intensity, level)
         mdl = self._model_pyramid(model, device)
 
+        T_dc = None if color_motion is None else np.asarray(color_motion, dtype=np.float64)
+        if T_dc is not None and np.allclose(T_dc, np.eye(4), rtol=0.0, atol=1e-9):
+            T_dc = None
         T_rw = _rigid_inverse(np.asarray(model.T_wc, dtype=np.float64))
         T_rc = T_rw @ T_init
         prealign = None
@@ -666,7 +724,7 @@ class FrameToModelTracker:
         last = {}
         for lvl in range(cfg.pyramid_levels - 1, cfg.finest_level - 1, -1):
             for _ in range(cfg.iterations[lvl]):
-                H, g, last = self._linearise(live[lvl], mdl[lvl], T_rc)
+                H, g, last = self._linearise(live[lvl], mdl[lvl], T_rc, T_dc)
                 iterations += 1
                 if H is None:
                     return fail("too few inliers", {"inliers": last["inliers"], "level": lvl, "iterations": iterations})

@@ -264,3 +264,43 @@ def test_alignment_rmse_measures_how_far_two_copies_lie_apart():
     assert after < 1e-4
     H[2, 3] = -0.2  # beyond the association gate: no pairs
     assert math.isnan(alignment_rmse(active, inactive, H, 0.1, 30.0)[0])
+
+
+def test_no_false_closure_after_an_odometry_error_on_a_smooth_room():
+    """A 2 cm + 2 cm odometry error while the start view is inactive (the active map moves with
+    the camera, the inactive one stays), in a room of smooth walls where a registration can slide
+    along a wall: whatever closures are accepted, none moves the pose farther from the truth
+    (a global closure from a keyframe's PnP pose once slid 12 cm along a wall here at a 5.6 mm
+    residual, under a 1 cm residual floor)."""
+    from dataclasses import replace as dc_replace
+
+    import test_slam
+    from test_slam import room_frame
+
+    from surfels.config import SLAMConfig
+    from surfels.slam import SurfelSLAM
+
+    torch.set_num_threads(1)
+    poses = _pan(90)[:60]
+    W = np.eye(4)
+    W[:3, 3] = [0.02, 0.0, 0.02]
+    T0inv = np.linalg.inv(poses[0])
+    errors = {}
+    for enabled in (False, True):
+        cfg = SLAMConfig()
+        cfg.map.active_window = 8
+        cfg.loop_closure.enabled = enabled
+        cfg.loop_closure.local_every = 1
+        cfg.loop_closure.min_inactive_surfels = 500
+        cfg.loop_closure.min_inactive_coverage = 0.1
+        slam = SurfelSLAM(cfg, test_slam.INTR)
+        for i, T in enumerate(poses):
+            r = slam.step(dc_replace(room_frame(T, i), gt_pose=None))
+            assert r.tracking_ok
+            if i == 20:
+                _shift_active(slam, W)
+        errors[enabled] = [float(np.linalg.norm(p[:3, 3] - (T0inv @ T)[:3, 3])) for p, T in zip(slam._poses, poses)]
+        if enabled:
+            assert sum(slam.events.rejected_closures.values()) > 0  # closures were tried
+    assert min(errors[False][21:]) > 0.02  # the error stays without loop closure
+    assert max(errors[True][21:]) < max(errors[False][21:]) + 0.002, (max(errors[True]), max(errors[False]))

@@ -370,3 +370,37 @@ def test_noisy_320_frames_follow_the_camera():
         errors[floor] = float(np.mean(err))
     assert errors[True] < 0.005
     assert errors[False] > errors[True] + 0.002
+
+
+def test_color_time_motion_scales_the_last_motion_to_the_gap():
+    from surfels.tracking import color_time_motion
+
+    step = se3_exp(np.array([0.0, 0.0, 0.0, 0.0, np.radians(0.9), 0.0]))  # one frame (1/30 s)
+    step[:3, 3] = [0.012, 0.0, -0.006]
+    prev = [np.eye(4), step]
+    T = color_time_motion(prev, [0.0, 1 / 30], t_depth=2 / 30, t_color=2 / 30 + 1 / 60)  # colour half a frame later
+    np.testing.assert_allclose(T[:3, 3], [0.006, 0.0, -0.003], atol=1e-12)
+    assert abs(rotation_angle_deg(T[:3, :3]) - 0.45) < 1e-9
+    back = color_time_motion(prev, [0.0, 1 / 30], t_depth=1.0, t_color=1.0 - 1 / 60)  # colour earlier
+    np.testing.assert_allclose(back[:3, 3], -T[:3, 3], atol=1e-12)
+    np.testing.assert_allclose(back[:3, :3] @ T[:3, :3], np.eye(3), atol=1e-12)
+    assert color_time_motion(prev, [0.0, 1 / 30], 1.0, 1.0) is None  # same instant
+    assert color_time_motion(prev[1:], [1 / 30], 1.0, 1.01) is None  # no velocity yet
+    assert color_time_motion(prev, [0.0, 1.0], 1.0, 1.01) is None  # poses too far apart in time
+
+
+def test_colour_taken_at_another_instant_is_compared_from_where_it_was_taken():
+    # A textured plane: only colour sees sliding along it, so a colour image taken 1 cm further
+    # along (another instant) moves the estimate there unless the tracker knows the gap.
+    T_live = se3_exp(XI_SMALL)
+    T_dc = se3_exp(np.array([0.01, 0.004, 0.0, 0.0, 0.0, 0.0]))  # colour camera in the depth camera's frame
+    model, _, _ = make_pair(K_SMALL, np.eye(4), T_live, room=PLANE_ONLY, boxes=[])
+    d1, _ = render_scene(K_SMALL, T_live, room=PLANE_ONLY, boxes=[])
+    _, c1 = render_scene(K_SMALL, T_live @ T_dc, room=PLANE_ONLY, boxes=[])
+    tracker = FrameToModelTracker(K_SMALL, TrackingConfig(use_rgb=True))
+    plain = tracker.track(d1, c1, model, np.eye(4))
+    known = tracker.track(d1, c1, model, np.eye(4), color_motion=T_dc)
+    assert plain.ok and known.ok, (plain.reason, known.reason)
+    assert pose_error(plain.T_wc, T_live)[0] > 7.0  # pulled towards the colour instant
+    dt_mm, dr_deg = pose_error(known.T_wc, T_live)
+    assert dt_mm < 1.0 and dr_deg < 0.1, (dt_mm, dr_deg)

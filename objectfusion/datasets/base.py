@@ -98,6 +98,11 @@ class FrameSource:
     depth_path: Optional[Path] = None
     gt_pose: Optional[np.ndarray] = None
     key: object = None  # reader-specific handle (e.g. index into a generator)
+    # Capture times (seconds) of the colour and the depth image where the layout gives each its
+    # own (TUM: rgb.txt / depth.txt); None = both at ``timestamp``. They reach the frame as
+    # extras "color_timestamp" / "depth_timestamp" (the tracker reads the gap between them).
+    color_timestamp: Optional[float] = None
+    depth_timestamp: Optional[float] = None
 
 
 @dataclass
@@ -167,6 +172,9 @@ class Dataset:
             depth = np.where((depth < c.depth_min) | far, np.float32(0), depth).astype(np.float32)
         extras = dict(extras)
         extras["source_index"] = self._source_index[i]
+        if src.color_timestamp is not None and src.depth_timestamp is not None:
+            extras["color_timestamp"] = float(src.color_timestamp)
+            extras["depth_timestamp"] = float(src.depth_timestamp)
         pose = None if src.gt_pose is None else np.array(src.gt_pose, dtype=np.float64)
         return RGBDFrame(color=color, depth=depth, timestamp=float(src.timestamp), index=i, gt_pose=pose, extras=extras)
 

@@ -9,7 +9,8 @@ optional ``groundtruth.txt`` (TUM trajectory), 16-bit depth PNGs scaled by 5000 
 - Without associations.txt, colour and depth are paired by nearest timestamp within 20 ms, each
   depth image used at most once (the rule of the benchmark's associate.py).
 - A frame's timestamp is its depth image's or its colour image's (``DatasetConfig.timestamp``;
-  depth by default).
+  depth by default); both images' own stamps travel with it (``FrameSource.color_timestamp`` /
+  ``depth_timestamp``), so the tracker can allow for the gap between them.
 - Ground truth: the pose at a frame's timestamp is interpolated between the bracketing
   samples (translation linearly, rotation by slerp) when both lie within ``max_gap`` seconds of
   each other, else the nearest sample within 20 ms is taken, else the frame has none. ICL-NUIM's
@@ -176,7 +177,8 @@ def list_tum_frames(folder: Path, stamp: str = "depth") -> list[FrameSource]:
     else:
         poses = [None] * len(rows)
     return [
-        FrameSource(timestamp=float(r[col]), color_path=folder / r[1], depth_path=folder / r[3], gt_pose=p)
+        FrameSource(timestamp=float(r[col]), color_path=folder / r[1], depth_path=folder / r[3], gt_pose=p,
+                    color_timestamp=float(r[0]), depth_timestamp=float(r[2]))
         for r, p in zip(rows, poses)
     ]
 
