@@ -492,10 +492,10 @@ slam:
   # When closures are tried and what a registration must show to be accepted.
   loop_closure:
     # Try local and global loop closures at all. Off by default: on the synthetic loop with drift
-    # injected into the odometry (bench/bench_loop_closure.py) no closure is accepted yet (the
-    # model-to-model registration stops at ~1 cm residual, short of the injected drift), so it
-    # does not lower the ATE there; on the TUM sample (40-frame active window) it applies nothing
-    # and costs ~7 % of the frame time.
+    # injected into the odometry (bench/bench_loop_closure.py) it lowers the ATE by 19 % (10.33 ->
+    # 8.36 mm: one local closure at the loop's end), short of the 40 % target, because the
+    # deformation graph moves the middle of the pose history the wrong way; on the TUM sample
+    # (40-frame active window) see bench/bench_loop_closure.py. Not yet checked on every preset.
     enabled: false
     # Local closure: register the live frame against the inactive model every this many frames (1
     # = every tracked frame, as ElasticFusion). Each try renders the inactive model (about a
@@ -621,6 +621,15 @@ slam:
     # start and its inactive copy share graph nodes, so the graph cannot move one onto the other:
     # "deformation misses its constraints").
     graph_time: updated
+    # How a closure moves the pose history: "time" = the closure's rigid correction H spread along
+    # the history in time, none up to the time the old surface registered to was last fused, all
+    # of it at the closing frame, linearly between (rotation by its rotation vector; the loop's
+    # error shared out along the loop, as a pose graph would); "graph" = each pose moved by the
+    # deformation graph's nodes nearest it in time and space (ElasticFusion). The surfels move
+    # with the graph either way. On the synthetic drift loop the graph moved the poses of the
+    # middle of the loop farther from the truth (frames 60-90: 13-20 -> 21-30 mm from it), since
+    # its nodes there belong to old surfaces out of view that no constraint reaches.
+    history: time
 
     # Sampling, connectivity and optimisation of the deformation graph.
     deformation:

@@ -52,10 +52,10 @@ class LoopClosureConfig:
     """When closures are tried and what a registration must show to be accepted."""
 
     # Try local and global loop closures at all. Off by default: on the synthetic loop with drift
-    # injected into the odometry (bench/bench_loop_closure.py) no closure is accepted yet (the
-    # model-to-model registration stops at ~1 cm residual, short of the injected drift), so it
-    # does not lower the ATE there; on the TUM sample (40-frame active window) it applies nothing
-    # and costs ~7 % of the frame time.
+    # injected into the odometry (bench/bench_loop_closure.py) it lowers the ATE by 19 %
+    # (10.33 -> 8.36 mm: one local closure at the loop's end), short of the 40 % target, because
+    # the deformation graph moves the middle of the pose history the wrong way; on the TUM sample
+    # (40-frame active window) see bench/bench_loop_closure.py. Not yet checked on every preset.
     enabled: bool = False
     # Local closure: register the live frame against the inactive model every this many frames
     # (1 = every tracked frame, as ElasticFusion). Each try renders the inactive model (about a
@@ -170,6 +170,15 @@ class LoopClosureConfig:
     # at the start and its inactive copy share graph nodes, so the graph cannot move one onto the
     # other: "deformation misses its constraints").
     graph_time: Literal["updated", "created"] = "updated"
+    # How a closure moves the pose history: "time" = the closure's rigid correction H spread
+    # along the history in time, none up to the time the old surface registered to was last
+    # fused, all of it at the closing frame, linearly between (rotation by its rotation vector;
+    # the loop's error shared out along the loop, as a pose graph would); "graph" = each pose
+    # moved by the deformation graph's nodes nearest it in time and space (ElasticFusion). The
+    # surfels move with the graph either way. On the synthetic drift loop the graph moved the
+    # poses of the middle of the loop farther from the truth (frames 60-90: 13-20 -> 21-30 mm
+    # from it), since its nodes there belong to old surfaces out of view that no constraint reaches.
+    history: Literal["time", "graph"] = "time"
     deformation: DeformationGraphConfig = field(default_factory=DeformationGraphConfig)
 
 
@@ -234,6 +243,23 @@ def alignment_rmse(src, dst, H: np.ndarray, dist_m: float, normal_deg: float) ->
     if cnt < 10:
         return float("nan"), cnt
     return float(torch.sqrt((r[pair] ** 2).mean())), cnt
+
+
+def time_interpolated_history(poses: np.ndarray, H: np.ndarray, t_from: float, t_to: float) -> np.ndarray:
+    """(F, 4, 4) T_wc history poses (pose k at step k) moved by the world correction ``H``
+    (4x4) spread in time: pose k by ``H^s`` with s = clip((k - t_from) / (t_to - t_from), 0, 1)
+    (rotation vector and translation scaled alike), so poses up to ``t_from`` stay and the pose
+    at ``t_to`` moves by all of H."""
+    from scipy.spatial.transform import Rotation
+
+    P = np.asarray(poses, dtype=np.float64)
+    k = np.arange(len(P), dtype=np.float64)
+    s = np.clip((k - t_from) / max(t_to - t_from, 1e-9), 0.0, 1.0)
+    rv = Rotation.from_matrix(H[:3, :3]).as_rotvec()
+    W = np.repeat(np.eye(4)[None], len(P), axis=0)
+    W[:, :3, :3] = Rotation.from_rotvec(s[:, None] * rv[None]).as_matrix()
+    W[:, :3, 3] = s[:, None] * H[:3, 3][None]
+    return W @ P
 
 
 _NO_VIEW = "no inactive view"
@@ -447,7 +473,11 @@ class LoopCloser:
         new_pos, new_n = graph.deform(smap.position, times, normals=smap.normal)
         smap.position.copy_(new_pos)
         smap.normal.copy_(new_n)
-        slam._deform_history(graph)
+        if cfg.history == "time":
+            t_pin = float(torch.as_tensor(t_p).to(torch.float64).quantile(0.95)) if len(t_p) else 0.0
+            slam._deform_history(graph, time_interpolated_history(np.stack(slam._poses), H, t_pin, now))
+        else:
+            slam._deform_history(graph)
         seen = pin_render.index[pin_render.index >= 0]
         smap.t[seen] = now  # the old surface in view is active again: fusion merges into it
         self.pending.append(MapDeformation(int(frame.index), kind, graph, int(smap.generation), smap.position - old))

@@ -433,13 +433,14 @@ class SurfelSLAM:
             return pose, True, "", render
         return last.copy(), False, "lost", None
 
-    def _deform_history(self, graph) -> None:
+    def _deform_history(self, graph, new: np.ndarray | None = None) -> None:
         """Move the pose history (each pose at its step's time), the motion model's poses and the
-        keyframes' poses with a loop closure's deformation graph (surfels.deformation_graph)."""
+        keyframes' poses with a loop closure's deformation graph (surfels.deformation_graph), or
+        to ``new`` ((F, 4, 4), one per history pose) when given."""
         if not self._poses:
             return
         old = np.stack(self._poses)
-        new = graph.deform_poses(old, np.arange(len(old)))
+        new = graph.deform_poses(old, np.arange(len(old))) if new is None else np.asarray(new, dtype=np.float64)
         moved = {o.tobytes(): n for o, n in zip(old, new)}
         self._poses = [n.copy() for n in new]
         # _good_poses and the keyframes hold copies of history poses: they move as those do.
