@@ -17,7 +17,22 @@ trajectory).
         [--active-window 40] [--drift-deg 0.15] [--drift-mm 1.0] [--threads 2]
     PYTHONPATH=$PWD .venv/bin/python bench/bench_loop_closure.py --scene tum [--data ../shared/data/tum_fr1_xyz_250]
 
-Measured with the model-to-model local closure and its residual test (2-core shared CPU, load
+Measured after the epoch restriction (the oldest piece of the inactive view only), the graph
+ordered by last-fused time and the history correction spread in time (issue 11, session 7;
+2-core shared CPU, load ~15, torch threads 1):
+
+- ``--scene synthetic --frames 160 --width 160 --height 120 --noise 0 --active-window 25
+  --drift-deg 0.03 --drift-mm 0.3``: ATE 10.33 mm without, **4.69 mm with** loop closure (55 %
+  lower): one local closure at frame 136 (18.6 mm correction, the pose 31.0 -> 12.1 mm from the
+  truth), 0 false closures. The back wall's 5 cm slab: 124 surfels, 88.7 % more than 1 cm off the
+  plane (rms 22.6 mm) without; 142, 85.2 % (rms 19.6 mm) with: the old drifted pieces stay where
+  they went inactive, so the double surface is not removed. Local closure 813 ms on 3 % of
+  frames, global check 951 ms on 1 %.
+- ``--scene tum --active-window 40``: ATE 12.45 mm without, 12.31 mm with loop closure, no
+  correction applied (5 views found aligned and reactivated), 0 false closures; local closure
+  223 ms on 30 % of frames, global check 304 ms on 12 %.
+
+Earlier, with the model-to-model local closure and its residual test (2-core shared CPU, load
 average ~20-25, torch threads 1; TUM frames undistorted by the reader; taken while
 ``slam.tracking.icp_sigma_noise_floor`` was on, which is now off by default and changed the TUM
 sample's ATE by less than 0.01 mm):

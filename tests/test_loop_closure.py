@@ -304,3 +304,23 @@ def test_no_false_closure_after_an_odometry_error_on_a_smooth_room():
             assert sum(slam.events.rejected_closures.values()) > 0  # closures were tried
     assert min(errors[False][21:]) > 0.02  # the error stays without loop closure
     assert max(errors[True][21:]) < max(errors[False][21:]) + 0.002, (max(errors[True]), max(errors[False]))
+
+
+def test_time_interpolated_history_spreads_the_correction_between_its_times():
+    from scipy.spatial.transform import Rotation
+
+    from surfels.loop_closure import time_interpolated_history
+
+    poses = np.repeat(np.eye(4)[None], 9, axis=0)
+    poses[:, 0, 3] = np.arange(9) * 0.1  # the camera moves along x
+    H = np.eye(4)
+    H[:3, :3] = Rotation.from_rotvec([0.0, 0.0, 0.02]).as_matrix()
+    H[:3, 3] = [0.0, 0.04, 0.0]
+    out = time_interpolated_history(poses, H, t_from=2, t_to=6)
+    np.testing.assert_allclose(out[:3], poses[:3], atol=1e-12)  # up to t_from: unchanged
+    for k in (6, 7, 8):  # from t_to on: all of H
+        np.testing.assert_allclose(out[k], H @ poses[k], atol=1e-12)
+    half = np.eye(4)
+    half[:3, :3] = Rotation.from_rotvec([0.0, 0.0, 0.01]).as_matrix()
+    half[:3, 3] = [0.0, 0.02, 0.0]
+    np.testing.assert_allclose(out[4], half @ poses[4], atol=1e-12)  # halfway: half of it
