@@ -491,11 +491,13 @@ slam:
 
   # When closures are tried and what a registration must show to be accepted.
   loop_closure:
-    # Try local and global loop closures at all. Off by default: on the synthetic loop with drift
-    # injected into the odometry (bench/bench_loop_closure.py) it lowers the ATE by 19 % (10.33 ->
-    # 8.36 mm: one local closure at the loop's end), short of the 40 % target, because the
-    # deformation graph moves the middle of the pose history the wrong way; on the TUM sample
-    # (40-frame active window) see bench/bench_loop_closure.py. Not yet checked on every preset.
+    # Try local and global loop closures at all. On the synthetic loop with drift injected into
+    # the odometry (bench/bench_loop_closure.py) it lowers the ATE by 55 % (10.33 -> 4.69 mm, one
+    # local closure at the loop's end; seed 1: 62 %, one global closure); on the TUM sample
+    # (40-frame active window) it applies no correction (12.45 -> 12.31 mm, 0 false closures). Off
+    # by default: not yet checked on the other presets (bench_presets, bench_fast_rotation,
+    # bench_noisy_tracking), and on noisy 160x120 frames, where tracking itself drifts 15 cm, it
+    # closes nothing.
     enabled: false
     # Local closure: register the live frame against the inactive model every this many frames (1
     # = every tracked frame, as ElasticFusion). Each try renders the inactive model (about a
@@ -628,7 +630,8 @@ slam:
     # deformation graph's nodes nearest it in time and space (ElasticFusion). The surfels move
     # with the graph either way. On the synthetic drift loop the graph moved the poses of the
     # middle of the loop farther from the truth (frames 60-90: 13-20 -> 21-30 mm from it), since
-    # its nodes there belong to old surfaces out of view that no constraint reaches.
+    # its nodes there belong to old surfaces out of view that no constraint reaches: ATE 8.36 mm
+    # with "graph", 4.69 mm with "time" (10.33 mm without closure).
     history: time
 
     # Sampling, connectivity and optimisation of the deformation graph.

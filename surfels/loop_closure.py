@@ -24,9 +24,10 @@ trusted tracked frames, :meth:`surfels.tracking_quality.TrackingMonitor.referenc
 2. fits an embedded deformation graph over the whole map (:mod:`surfels.deformation_graph`) and
    rejects the closure when the graph cannot meet its constraints (a registration that bends the
    map is not a loop);
-3. moves every surfel's position and normal, the pose history and the keyframes' poses with the
-   graph; the current pose becomes ``H T``; the inactive surfels in view become active again, so
-   fusion merges the next frames into them;
+3. moves every surfel's position and normal with the graph, and the pose history (with the
+   keyframes' poses, copies of it) with the graph or by the correction spread along it in time
+   (``LoopClosureConfig.history``); the current pose becomes ``H T``; the inactive surfels in
+   view become active again, so fusion merges the next frames into them;
 4. records a :class:`MapDeformation` that holders of world-frame data attached to the map (an
    application's object anchors) apply through :meth:`MapDeformation.displacement` or
    :meth:`MapDeformation.deform_points`.
@@ -51,11 +52,13 @@ from surfels.trajectory import rotation_angle_deg
 class LoopClosureConfig:
     """When closures are tried and what a registration must show to be accepted."""
 
-    # Try local and global loop closures at all. Off by default: on the synthetic loop with drift
-    # injected into the odometry (bench/bench_loop_closure.py) it lowers the ATE by 19 %
-    # (10.33 -> 8.36 mm: one local closure at the loop's end), short of the 40 % target, because
-    # the deformation graph moves the middle of the pose history the wrong way; on the TUM sample
-    # (40-frame active window) see bench/bench_loop_closure.py. Not yet checked on every preset.
+    # Try local and global loop closures at all. On the synthetic loop with drift injected into
+    # the odometry (bench/bench_loop_closure.py) it lowers the ATE by 55 % (10.33 -> 4.69 mm, one
+    # local closure at the loop's end; seed 1: 62 %, one global closure); on the TUM sample
+    # (40-frame active window) it applies no correction (12.45 -> 12.31 mm, 0 false closures).
+    # Off by default: not yet checked on the other presets (bench_presets, bench_fast_rotation,
+    # bench_noisy_tracking), and on noisy 160x120 frames, where tracking itself drifts 15 cm, it
+    # closes nothing.
     enabled: bool = False
     # Local closure: register the live frame against the inactive model every this many frames
     # (1 = every tracked frame, as ElasticFusion). Each try renders the inactive model (about a
@@ -81,9 +84,9 @@ class LoopClosureConfig:
     # at most this many active windows (map.active_window frames) after the oldest of them (the
     # inactive_epoch_quantile of the visible inactive surfels' last-update times); surfaces
     # that went inactive within one window of each other went out of view together. 0 = every
-    # inactive surface in view (ElasticFusion). Why: a drifting tracker drags the active map along while it sees it, so
-    # each piece of the inactive model carries the drift of the time it went inactive, and the
-    # pieces in one view disagree. On the synthetic drift loop (bench/bench_loop_closure.py, 80
+    # inactive surface in view (ElasticFusion). Why: a drifting tracker drags the active map
+    # along while it sees it, so each piece of the inactive model carries the drift of the time
+    # it went inactive, and the pieces in one view disagree. On the synthetic drift loop (bench/bench_loop_closure.py, 80
     # frames of drift) the inactive view at the loop's end holds pieces 29-80 frames of drift
     # away from the truth (median 70, the active model 80): registered to all of them the model
     # stops at a 12-14 mm residual, 3-6 mm from where it started and farther from the truth;
@@ -177,7 +180,8 @@ class LoopClosureConfig:
     # moved by the deformation graph's nodes nearest it in time and space (ElasticFusion). The
     # surfels move with the graph either way. On the synthetic drift loop the graph moved the
     # poses of the middle of the loop farther from the truth (frames 60-90: 13-20 -> 21-30 mm
-    # from it), since its nodes there belong to old surfaces out of view that no constraint reaches.
+    # from it), since its nodes there belong to old surfaces out of view that no constraint
+    # reaches: ATE 8.36 mm with "graph", 4.69 mm with "time" (10.33 mm without closure).
     history: Literal["time", "graph"] = "time"
     deformation: DeformationGraphConfig = field(default_factory=DeformationGraphConfig)
 
