@@ -43,6 +43,7 @@ from surfels.preprocess import MeasurementBuilder, downsample_frame, fusion_intr
 from surfels.pyramid import level_intrinsics
 from surfels.records import MapRender
 from surfels.render import render_map
+from surfels.tracking import color_time_motion
 from surfels.tracking_quality import TrackingEvents, TrackingMonitor, assess_tracking
 
 
@@ -188,8 +189,6 @@ class SurfelSLAM:
         """The camera at the frame's colour instant in its frame at the depth instant (4x4), from
         the frame's own image stamps and the motion model; None where they coincide or are not
         known (``tracking.color_time_compensation``, surfels.tracking.color_time_motion)."""
-        from surfels.tracking import color_time_motion
-
         t_c, t_d = frame.extras.get("color_timestamp"), frame.extras.get("depth_timestamp")
         if not self.config.tracking.color_time_compensation or t_c is None or t_d is None or len(self._good_poses) < 2:
             return None
