@@ -14,6 +14,9 @@ def test_colorize_is_the_blend_where_labelled_and_the_image_elsewhere():
     expect = np.where((cls > 0)[..., None], full, img)
     assert np.array_equal(colorize(cls, None, img), expect)
     assert np.array_equal(colorize(cls), class_palette()[cls])
+    # another weight: the blend table is built per alpha, from the same float formula
+    other = np.where((cls > 0)[..., None], (0.3 * class_palette()[cls] + 0.7 * img).astype(np.uint8), img)
+    assert np.array_equal(colorize(cls, None, img, alpha=0.3), other)
     inst = np.zeros((12, 16), np.int32)
     inst[:, 8:] = 5  # one boundary: columns 7 | 8, marked on column 8
     out = colorize(cls, inst, img)
