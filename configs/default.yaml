@@ -667,6 +667,10 @@ detection:
   tiles_rows: 1
   # overlap of neighbouring tiles, fraction of a tile's size
   tiles_overlap: 0.25
+  # the tiles run on every k-th processed frame only (the first, then every k-th); the others run
+  # the full frame alone. 1 = every processed frame. Costs 1 + cols x rows / k detector calls per
+  # processed frame on average
+  tiles_every: 1
   # class-specific score thresholds, entries "class=score" (COCO-80 names), e.g. ["keyboard=0.3"];
   # classes not listed keep score_threshold (or the detector's default)
   class_score_thresholds: []

@@ -98,7 +98,7 @@ def with_test_time_options(det: Detector, cfg: DetectionConfig) -> Detector:
     if cfg.tiles_cols * cfg.tiles_rows > 1:
         from detection.tiling import TiledDetector
 
-        det = TiledDetector(det, cfg.tiles_cols, cfg.tiles_rows, cfg.tiles_overlap)
+        det = TiledDetector(det, cfg.tiles_cols, cfg.tiles_rows, cfg.tiles_overlap, every=cfg.tiles_every)
     if thresholds:
         from detection.class_thresholds import ClassThresholdDetector
 

@@ -35,17 +35,24 @@ def tile_windows(width: int, height: int, cols: int, rows: int, overlap: float) 
 class TiledDetector:
     """``inner`` on the full frame plus a cols x rows grid of tiles (overlap: fraction of a tile).
 
-    nms_iou: IoU of the per-class NMS that merges full-frame and tile boxes. Costs
-    1 + cols x rows detector calls per frame.
+    nms_iou: IoU of the per-class NMS that merges full-frame and tile boxes. every: the tiles run
+    on every ``every``-th call only (the first, then every ``every``-th), the other calls run the
+    full frame alone. Costs 1 + cols x rows / every detector calls per frame on average.
+    ``calls`` counts the calls so far (a resumed run restores it, so the schedule continues).
     """
 
-    def __init__(self, inner, cols: int = 2, rows: int = 1, overlap: float = 0.25, nms_iou: float = 0.5) -> None:
+    def __init__(self, inner, cols: int = 2, rows: int = 1, overlap: float = 0.25, nms_iou: float = 0.5,
+                 every: int = 1) -> None:
         if cols < 1 or rows < 1 or cols * rows < 2:
             raise ValueError(f"TiledDetector: need a grid of at least 2 tiles, got {cols}x{rows}")
         if not 0 <= overlap < 1:
             raise ValueError(f"TiledDetector: overlap must be in [0, 1), got {overlap}")
+        if int(every) < 1:
+            raise ValueError(f"TiledDetector: every must be >= 1, got {every}")
         self.inner = inner
         self.cols, self.rows, self.overlap, self.nms_iou = cols, rows, overlap, nms_iou
+        self.every = int(every)
+        self.calls = 0
         self.name = f"{getattr(inner, 'name', 'detector')}+tiles{cols}x{rows}"
         self.classes = getattr(inner, "classes", ())
 
@@ -53,6 +60,10 @@ class TiledDetector:
                timestamp: Optional[float] = None) -> list[Detection]:
         h, w = rgb.shape[:2]
         full = list(self.inner.detect(rgb))
+        tiled = self.calls % self.every == 0
+        self.calls += 1
+        if not tiled:
+            return full
         cand = [(d, True) for d in full]
         for x0, y0, x1, y1 in tile_windows(w, h, self.cols, self.rows, self.overlap):
             for d in self.inner.detect(np.ascontiguousarray(rgb[y0:y1, x0:x1])):
@@ -80,3 +91,13 @@ class TiledDetector:
         scores = np.array([cand[i][0].score for i in sel])
         keep = sel[nms(xyxy[sel], scores, self.nms_iou, cls[sel])]
         return [cand[i][0] for i in keep]
+
+
+def find_tiled(detector) -> Optional[TiledDetector]:
+    """The TiledDetector in a chain of wrappers (each holding the next as ``inner``), or None."""
+    seen = 0
+    while detector is not None and seen < 16:
+        if isinstance(detector, TiledDetector):
+            return detector
+        detector, seen = getattr(detector, "inner", None), seen + 1
+    return None

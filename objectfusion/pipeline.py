@@ -24,6 +24,7 @@ from typing import Optional
 import numpy as np
 
 from detection.scheduling import DetectionScheduler
+from detection.tiling import find_tiled
 from detection.types import Detection
 from detection.vocabulary import class_name
 from surfels.camera import Intrinsics, RGBDFrame
@@ -355,6 +356,8 @@ class ObjectFusionPipeline:
                 "prior_boxes": [box_state(b) for b in self.class_prior.boxes],
                 "prior_frame": int(self.class_prior.frame),
                 "dynamic_tracks": self.dynamic_tracks.state_dict(),
+                # where the detector's tiling schedule (detection.tiles_every) stands
+                "tile_calls": int(getattr(find_tiled(self.scheduler.detector), "calls", 0)),
             }
         return {
             "slam": self.slam.state_dict(),
@@ -384,6 +387,9 @@ class ObjectFusionPipeline:
                 self.selector.accept(int(last["index"]), np.asarray(last["pose"], dtype=np.float64).reshape(4, 4))
             self.class_prior.update_boxes([box_from_state(b) for b in semantic["prior_boxes"]], int(semantic["prior_frame"]))
             self.dynamic_tracks.load_state_dict(semantic["dynamic_tracks"])
+            tiled = find_tiled(self.scheduler.detector)
+            if tiled is not None:
+                tiled.calls = int(semantic.get("tile_calls", 0))
         self._target_scores = {int(k): float(v) for k, v in state["target_scores"]}
         self.tracking_failures = [(int(i), str(r)) for i, r in state["tracking_failures"]]
         self.timings = defaultdict(list, {str(k): [float(x) for x in v] for k, v in state["timings"].items()})

@@ -67,3 +67,36 @@ def test_factory_wraps_the_bundled_detector():
                                              class_score_thresholds=["keyboard=0.3"]))
     assert isinstance(det, ClassThresholdDetector) and isinstance(det.inner, TiledDetector)
     assert det.inner.inner.score_threshold == pytest.approx(0.3) and det.default == pytest.approx(0.35)
+
+
+def test_tiles_every_k_th_call_and_the_schedule_survives_a_checkpoint():
+    """tiles_every=2: the small square (found only in a tile) is reported on calls 0, 2, 4 and not
+    on 1, 3; the tiles cost 2 inner calls on the tiled calls and none on the others. A detector
+    whose call counter is restored continues the same schedule."""
+    from detection.tiling import find_tiled
+
+    img = np.zeros((480, 640, 3), np.uint8)
+    img[300:344, 500:544] = 255
+
+    class Counting(BlobDetector):
+        n = 0
+
+        def detect(self, rgb, frame_index=None, timestamp=None):
+            self.n += 1
+            return super().detect(rgb)
+
+    inner = Counting()
+    det = TiledDetector(inner, 2, 1, 0.25, every=2)
+    found, calls = [], []
+    for _ in range(5):
+        before = inner.n
+        found.append(len(det.detect(img)))
+        calls.append(inner.n - before)
+    assert found == [1, 0, 1, 0, 1] and calls == [3, 1, 3, 1, 3]
+    resumed = TiledDetector(Counting(), 2, 1, 0.25, every=2)
+    resumed.calls = det.calls  # what the pipeline's checkpoint restores
+    assert len(resumed.detect(img)) == 0 and len(resumed.detect(img)) == 1
+    wrapped = ClassThresholdDetector(det, {}, 0.0)
+    assert find_tiled(wrapped) is det and find_tiled(inner) is None
+    with pytest.raises(ValueError, match="every"):
+        TiledDetector(inner, 2, 1, every=0)
