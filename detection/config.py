@@ -100,7 +100,8 @@ class DetectionConfig:
     tiles_overlap: float = 0.25
     # the tiles run on every k-th processed frame only (the first, then every k-th); the others
     # run the full frame alone. 1 = every processed frame. Costs 1 + cols x rows / k detector
-    # calls per processed frame on average
+    # calls per processed frame on average. 1 by default: at 2 the TUM desk sample (inline run)
+    # loses the keyboard's surfels (3582 -> 33), one mouse and the monitor behind
     tiles_every: int = 1
     # class-specific score thresholds, entries "class=score" (COCO-80 names), e.g. ["keyboard=0.3"];
     # classes not listed keep score_threshold (or the detector's default)
