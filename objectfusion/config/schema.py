@@ -89,6 +89,10 @@ class RuntimeConfig:
     # and finds fewer objects (TUM sample, 100 frames, load average 28: 12 processed frames and 8
     # objects at 5, 25 and 11 at 0).
     semantic_nice: int = 0
+    # While the semantic worker runs a job (asynchronous detection), the SLAM loop's torch kernels
+    # use one thread fewer (objectfusion/run/thread_budget.py SemanticCoreYield), so the detector
+    # gets a core of its own instead of preempting one of torch's threads mid-kernel.
+    yield_core_to_semantic: bool = False
 
     def __post_init__(self) -> None:
         for name in ("background_nice", "semantic_nice"):

@@ -37,7 +37,7 @@ from objectfusion.run.run_identity import identity_differences, run_identity
 from objectfusion.run.semantic_channels import store_semantic_channels
 from objectfusion.run.stage_timings import stage_summary
 from objectfusion.run.stop_signals import StopRequest
-from objectfusion.run.thread_budget import apply_thread_budget
+from objectfusion.run.thread_budget import SemanticCoreYield, apply_thread_budget
 from objectfusion.thread_priority import priority_lowering
 from objectfusion.run_folder.layout import CONFIG_FILE, DETECTIONS_FILE, MAP_FILE, OBJECTS_FILE, SUMMARY_FILE, TRAJECTORY_FILE
 from objectfusion.run_folder.prepare import holds_run, prepare_out_dir, remove_run_files
@@ -104,6 +104,8 @@ def run(dataset_spec: str, out_dir: str | Path, config: RunConfig, on_frame: Opt
     atomic_write_text(out / CONFIG_FILE, yaml_io.dump_yaml(config))
     threads = apply_thread_budget(config.runtime, config.detection.asynchronous)
     detector = build_detector(config, dataset, onnx_threads=threads.onnx)
+    core_yield = SemanticCoreYield(threads.torch, config.runtime.yield_core_to_semantic
+                                   and config.detection.asynchronous and detector is not None)
     subset = config.dataset.start != 0 or config.dataset.stride != 1
     pipe = ObjectFusionPipeline(config, dataset.intrinsics, detector, by_timestamp=subset)
     progress = _Progress()
@@ -158,6 +160,7 @@ def run(dataset_spec: str, out_dir: str | Path, config: RunConfig, on_frame: Opt
                     dataset.skipped.append((i, skip_error))
                 else:
                     consistent = False  # a frame half stepped leaves a state no checkpoint may hold
+                    core_yield.update(pipe.worker is not None and pipe.worker.busy)
                     result, processed = pipe.step(frame)
                     emit(processed)
                 progress.frames_done = i + 1
@@ -185,6 +188,7 @@ def run(dataset_spec: str, out_dir: str | Path, config: RunConfig, on_frame: Opt
         finally:
             bar.close()
             reader.close()
+            core_yield.restore()
         # Everything done so far goes to disk, whatever stopped the loop.
         try:
             if consistent:

@@ -57,3 +57,33 @@ def _omp_waiting() -> str:
     if policy is None and spin is None:
         return "(OpenMP default)"
     return " ".join(f"{k}={v}" for k, v in (("OMP_WAIT_POLICY", policy), ("GOMP_SPINCOUNT", spin)) if v is not None)
+
+
+class SemanticCoreYield:
+    """While a semantic job runs on the worker thread (asynchronous detection), the SLAM loop's
+    torch pool runs one thread fewer, so that the loop's kernels and the detector do not share the
+    cores: an OpenMP kernel split over every core waits at its end for the chunk whose thread the
+    worker preempted. ``update(busy)`` is called before each frame; it changes torch's thread
+    count only when the state changes. Disabled (or with one torch thread) it does nothing."""
+
+    def __init__(self, torch_threads: int, enabled: bool) -> None:
+        self.full = int(torch_threads)
+        self.reduced = max(1, self.full - 1)
+        self.enabled = bool(enabled) and self.reduced < self.full
+        self._now = self.full
+        self.frames_reduced = 0  # frames stepped with the reduced pool (summary.json's threads)
+
+    def update(self, worker_busy: bool) -> None:
+        if not self.enabled:
+            return
+        want = self.reduced if worker_busy else self.full
+        self.frames_reduced += want == self.reduced
+        if want != self._now:
+            torch.set_num_threads(want)
+            self._now = want
+
+    def restore(self) -> None:
+        """Back to the full pool (the run ends, or the worker stops)."""
+        if self.enabled and self._now != self.full:
+            torch.set_num_threads(self.full)
+            self._now = self.full
