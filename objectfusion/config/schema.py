@@ -91,8 +91,10 @@ class RuntimeConfig:
     semantic_nice: int = 0
     # While the semantic worker runs a job (asynchronous detection), the SLAM loop's torch kernels
     # use one thread fewer (objectfusion/run/thread_budget.py SemanticCoreYield), so the detector
-    # gets a core of its own instead of preempting one of torch's threads mid-kernel.
-    yield_core_to_semantic: bool = False
+    # gets a core of its own instead of preempting one of torch's threads mid-kernel (TUM sample,
+    # 80 frames, 2 cores, load average 13-20, alternating runs: 0.82 -> 1.24 and 1.27 -> 1.42
+    # frames/s). false = the full pool always.
+    yield_core_to_semantic: bool = True
 
     def __post_init__(self) -> None:
         for name in ("background_nice", "semantic_nice"):

@@ -208,7 +208,7 @@ def run(dataset_spec: str, out_dir: str | Path, config: RunConfig, on_frame: Opt
             summary.update(status=status, reason=reason, last_frame=progress.frames_done - 1,
                            resumed_from=progress.resumed_from,
                            stages_ms=stage_summary(pipe.timings, reader, writer, finish_ms),
-                           threads=threads.to_dict(), wall_seconds=time.perf_counter() - t_wall)
+                           threads={**threads.to_dict(), "core_yield_frames": core_yield.frames_reduced}, wall_seconds=time.perf_counter() - t_wall)
             atomic_write_json(out / SUMMARY_FILE, summary)
         except OSError as exc:
             # Nothing more can be saved; the last checkpoint and the files already written stay whole.
