@@ -1167,9 +1167,10 @@ runtime:
   semantic_nice: 0
   # While the semantic worker runs a job (asynchronous detection), the SLAM loop's torch kernels
   # use one thread fewer (objectfusion/run/thread_budget.py SemanticCoreYield), so the detector
-  # gets a core of its own instead of preempting one of torch's threads mid-kernel (TUM sample, 80
-  # frames, 2 cores, load average 13-20, alternating runs: 0.82 -> 1.24 and 1.27 -> 1.42
-  # frames/s). false = the full pool always.
+  # gets a core of its own instead of preempting one of torch's threads mid-kernel (TUM sample, 2
+  # shared cores, load average 13-20, one run after the other: 80 frames 0.82 -> 1.24 and 1.27 ->
+  # 1.42 frames/s, 250 frames 0.99 -> 1.14; not yet measured on a quiet machine). false = the full
+  # pool always.
   yield_core_to_semantic: true
 
 # Checkpoints of the whole run state, for ``objectfusion run --resume``.
