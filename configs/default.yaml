@@ -722,6 +722,11 @@ detection:
   tiles_rows: 1
   # overlap of neighbouring tiles, fraction of a tile's size
   tiles_overlap: 0.25
+  # the tiles run on every k-th processed frame only (the first, then every k-th); the others run
+  # the full frame alone. 1 = every processed frame. Costs 1 + cols x rows / k detector calls per
+  # processed frame on average. 1 by default: at 2 the TUM desk sample (inline run) loses the
+  # keyboard's surfels (3582 -> 33), one mouse and the monitor behind
+  tiles_every: 1
   # class-specific score thresholds, entries "class=score" (COCO-80 names), e.g. ["keyboard=0.3"];
   # classes not listed keep score_threshold (or the detector's default)
   class_score_thresholds: []
@@ -1215,6 +1220,13 @@ runtime:
   # finds fewer objects (TUM sample, 100 frames, load average 28: 12 processed frames and 8
   # objects at 5, 25 and 11 at 0).
   semantic_nice: 0
+  # While the semantic worker runs a job (asynchronous detection), the SLAM loop's torch kernels
+  # use one thread fewer (objectfusion/run/thread_budget.py SemanticCoreYield), so the detector
+  # gets a core of its own instead of preempting one of torch's threads mid-kernel (TUM sample, 2
+  # shared cores, load average 13-20, one run after the other: 80 frames 0.82 -> 1.24 and 1.27 ->
+  # 1.42 frames/s, 250 frames 0.99 -> 1.14; not yet measured on a quiet machine). false = the full
+  # pool always.
+  yield_core_to_semantic: true
 
 # Checkpoints of the whole run state, for ``objectfusion run --resume``.
 checkpoint:
