@@ -29,7 +29,8 @@ from objectfusion.labelling.analytic_scene import AnalyticBox, look_at, raycast_
 from objectfusion.labelling.config import LabellingConfig, SegmentationConfig
 from objectfusion.labelling.label_fusion import LabelState, bytes_per_surfel
 from objectfusion.labelling.labeller import (
-    LabelBox, SemanticLabeller, map_target_geometries, resolve_observations, select_frame_surfels_per_box,
+    LabelBox, LabelObservations, SemanticLabeller, keep_background_in_scope, map_target_geometries, resolve_observations,
+    select_frame_surfels_per_box,
 )
 from objectfusion.labelling.label_fusion import fuse_observations
 from objectfusion.labelling.segmentation import class_palette, segment_render
@@ -92,8 +93,10 @@ def main() -> None:
         # Per-box reference on its own state (same seed: the same decisions frame after frame).
         t4, c4, h4 = time.perf_counter(), time.process_time(), time.thread_time()
         sel = select_frame_surfels_per_box(v.index, v.vertex, [b.xyxy for b in boxes], cfg, ref_rng)
-        rows, labels, strengths, tids = resolve_observations(sel, boxes, cfg)
-        fuse_observations(ref_state, rows, labels, strengths, cfg, tids)
+        ref_obs = LabelObservations(*resolve_observations(sel, boxes, cfg))
+        if cfg.background_scope == "own_class":
+            ref_obs = ref_obs.select(keep_background_in_scope(ref_state, ref_obs))
+        fuse_observations(ref_state, ref_obs.rows, ref_obs.labels, ref_obs.strengths, cfg, ref_obs.target_ids)
         ref_cls, ref_inst = segment_render(v.index, ref_state, seg_cfg)
         t_ref.append((time.perf_counter() - t4) * 1e3)
         cpu_ref.append((time.process_time() - c4) * 1e3)

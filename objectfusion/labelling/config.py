@@ -150,6 +150,14 @@ class LabellingConfig:
     # At most this many core surfels per box go into the nearest-core Kd-tree (evenly subsampled).
     # Count.
     core_max_points: int = 1500
+    # Which surfels a box's background evidence (its pixels outside the object: the removed
+    # support plane, neighbours swept in) may update: "all" (the paper), or "own_class": only
+    # surfels whose current label is background / none or the box's own class. A box says "not
+    # my object" about those pixels, not "no object": the desk top under a keyboard's box or
+    # inside a chair's box is the desk's, and erasing it whenever the desk's own box is missing
+    # from a frame left desks half labelled. Wrong labels of class c are still removed by the
+    # boxes of class c. See labeller.SemanticLabeller.apply.
+    background_scope: Literal["all", "own_class"] = "own_class"
     # Boxes are shrunk by this many pixels on each side before use (detector boxes are loose).
     box_shrink_px: float = 0.0
     # Seed of the labeller's random generator (RANSAC samples).

@@ -451,7 +451,13 @@ class SemanticLabeller:
 
     def apply(self, state: LabelState, obs: "LabelObservations") -> None:
         """The second half of :meth:`update`: fuse the observations into the label state (eq.
-        16-18); ``obs.rows`` must be rows of ``state``."""
+        16-18); ``obs.rows`` must be rows of ``state``. Under ``background_scope="own_class"``
+        a background observation is dropped for a surfel currently labelled with another class
+        than its box's (read here, on the state it is fused into)."""
+        if self.cfg.background_scope == "own_class" and obs.box_classes is not None and len(obs.rows):
+            obs = obs.select(keep_background_in_scope(state, obs))
+        elif self.cfg.background_scope not in ("all", "own_class"):
+            raise ValueError(f"LabellingConfig.background_scope: expected 'all' or 'own_class', got {self.cfg.background_scope!r}")
         fuse_observations(state, obs.rows, obs.labels, obs.strengths, self.cfg, obs.target_ids)
 
 
@@ -464,10 +470,25 @@ class LabelObservations:
     labels: np.ndarray
     strengths: np.ndarray
     target_ids: np.ndarray
+    # (M,) int64 class id of the box each observation comes from (for a background observation:
+    # the box in which the surfel lies outside the object), or None (unknown).
+    box_classes: np.ndarray | None = None
 
     def select(self, keep: np.ndarray) -> "LabelObservations":
         """The observations where ``keep`` (M,) bool is True."""
-        return LabelObservations(self.rows[keep], self.labels[keep], self.strengths[keep], self.target_ids[keep])
+        return LabelObservations(self.rows[keep], self.labels[keep], self.strengths[keep], self.target_ids[keep],
+                                 None if self.box_classes is None else self.box_classes[keep])
+
+
+def keep_background_in_scope(state: LabelState, obs: LabelObservations) -> np.ndarray:
+    """(M,) bool: False for the background observations of surfels whose current most probable
+    label is a class other than the class of the box that observed them (``background_scope=
+    "own_class"``); True for all others (object evidence, background of unlabelled, background
+    or same-class surfels)."""
+    top = _np(state.top)[:, 0]
+    cur = top[obs.rows].astype(np.int64)
+    other_class = (cur < BACKGROUND) & (cur != obs.box_classes)
+    return ~((obs.labels == BACKGROUND) & other_class)
 
 
 def _unique_first(key: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -582,9 +603,10 @@ def contested_object_losers(sel: FrameSelection, boxes: Sequence[LabelBox], cfg:
 
 
 def resolve_observations(sel: FrameSelection, boxes: Sequence[LabelBox], cfg: LabellingConfig,
-                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One observation per surfel from a frame's box entries: (rows (M,) int64 sorted unique,
-    labels (M,) int64, strengths (M,) float32, target ids (M,) int64, 0 for background).
+    labels (M,) int64, strengths (M,) float32, target ids (M,) int64, 0 for background, class id
+    (M,) int64 of the box each observation comes from).
 
     Object evidence outranks background. A surfel selected as object by several boxes goes, under
     ``cfg.overlap_rule="nearest_core"`` (when ``sel`` carries pixels and the vertex map), to the
@@ -620,4 +642,5 @@ def resolve_observations(sel: FrameSelection, boxes: Sequence[LabelBox], cfg: La
     g_strength = np.array([float(min(max(float(b.score), cfg.score_min), cfg.score_max)) for b in boxes]
                           + [cfg.background_evidence] * n, dtype=np.float32)
     g_tid = np.array([b.target_id for b in boxes] + [0] * n, dtype=np.int64)
-    return row[first], g_label[g], g_strength[g], g_tid[g]
+    g_class = np.array([b.class_id for b in boxes] * 2, dtype=np.int64)
+    return row[first], g_label[g], g_strength[g], g_tid[g], g_class[g]
