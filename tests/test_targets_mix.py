@@ -129,3 +129,21 @@ def test_mix_centre_match_associates_small_boxes_with_low_iou():
     big_b = [Box(118, 118, 60, 60, 0.5, "tv", 62, -1, observed=True)]
     assert box_iou(big_a[0], big_b[0]) < 0.5
     assert len(mix(big_a, big_b, 0.5, 1.06, 0.94, 0.94, 0.0, centre_min_iou=0.2, centre_max_px=48)) == 2
+
+
+def test_mix_contained_box_is_associated_when_enabled():
+    """A desk target whose labelled part projects to 200 x 80 px inside its 300 x 160 detection:
+    IoU 16000 / 48000 = 0.333 <= 0.5, so the paper's rule leaves them apart (a second target);
+    with ``contain_min`` 0.9 (all of the smaller box inside) and ``contain_min_iou`` 0.25 they are
+    one pair. A 60 x 40 box inside the same detection (IoU 0.05) stays apart, and so does a box
+    of the same size shifted half its width (half of it inside)."""
+    det = B(100, 100, 300, 160, 0.8, "dining table")
+    part = B(150, 150, 200, 80, 0.7, "dining table", tid=3)
+    small = B(120, 110, 60, 40, 0.7, "dining table", tid=4)
+    shifted = B(250, 100, 300, 160, 0.7, "dining table", tid=5)
+    assert [b.target_id for b in mix([det], [part], 0.5, 1.0, 1.0, 1.0, 0.0)] == [-1, 3]
+    out = mix([det], [part], 0.5, 1.0, 1.0, 1.0, 0.0, contain_min=0.9, contain_min_iou=0.25)
+    assert [b.target_id for b in out] == [3]
+    for other in (small, shifted):
+        out = mix([det], [other], 0.5, 1.0, 1.0, 1.0, 0.0, contain_min=0.9, contain_min_iou=0.25)
+        assert [b.target_id for b in out] == [-1, other.target_id]

@@ -35,6 +35,14 @@ class TargetMapConfig:
     # shifted duplicate of a large box has its centre inside it too (synthetic multi scene, fused
     # P 0.978 with this limit at 48 px, 0.938 without). Pixels.
     centre_match_max_px: float = 48.0
+    # A pair with IoU <= iou_threshold is also associated when at least this fraction of the
+    # smaller box lies inside the larger and their IoU exceeds ``contain_match_min_iou``: a desk
+    # whose labelled surfels are only the part not hidden by chairs projects a box inside its
+    # detection, and the missed association made a second desk target. > 1 disables. Unitless.
+    contain_match_min: float = 0.9
+    # ... and only when their IoU exceeds this (a small box inside a large one of a compatible
+    # class is not taken for it). Unitless, [0, 1).
+    contain_match_min_iou: float = 0.25
     # theta_conf of eq. 8: factor raising the mean score of a rewarded pair (capped at 1). Paper: 1.06.
     theta_conf: float = 1.06
     # theta_pun of eq. 9: factor decaying the score of an unmatched box. Paper: 0.94.

@@ -27,6 +27,16 @@ def _mutual_centres(a_xywh: np.ndarray, b_xywh: np.ndarray) -> np.ndarray:
     return inside(ca, b_xywh) & inside(cb, a_xywh).T
 
 
+def _contained_fraction(a_xywh: np.ndarray, b_xywh: np.ndarray) -> np.ndarray:
+    """(N, M): area of A[i] ∩ B[j] over the smaller of the two areas (0 for empty boxes)."""
+    a, b = xywh_to_xyxy(a_xywh), xywh_to_xyxy(b_xywh)
+    iw = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
+    ih = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
+    inter = np.clip(iw, 0.0, None) * np.clip(ih, 0.0, None)
+    smaller = np.minimum((a_xywh[:, 2] * a_xywh[:, 3])[:, None], (b_xywh[:, 2] * b_xywh[:, 3])[None, :])
+    return np.where(smaller > 0, inter / np.maximum(smaller, 1e-12), 0.0)
+
+
 def reward(box_a: Box, box_b: Box, theta_conf: float) -> Box:
     """reward(boxA, boxB), eq. 8: the pair's mean geometry with a raised score.
 
@@ -75,6 +85,8 @@ def mix(
     compatible: Callable[[Sequence[str], Sequence[str]], np.ndarray] = labels_equal,
     centre_min_iou: float = 1.0,
     centre_max_px: float = float("inf"),
+    contain_min: float = 2.0,
+    contain_min_iou: float = 0.0,
 ) -> list[Box]:
     """Map_C = MIX(Map_A, Map_B), Algorithm 2.
 
@@ -93,6 +105,11 @@ def mix(
     ``centre_max_px`` (square root of the area, pixels): a large box's shifted duplicate has its
     centre inside it too.
 
+    A pair is also rewarded when at least ``contain_min`` of the smaller box's area lies inside
+    the larger one and their IoU exceeds ``contain_min_iou`` (> 1 disables, the default): a large
+    object whose labelled surfels cover only part of it (a desk behind chairs) projects a box
+    well inside its detection, and a missed association starts a second target for it.
+
     Output order: for each box of A in order, its rewarded or punished box; then B's unmatched boxes
     in order.
     """
@@ -108,6 +125,8 @@ def mix(
             xa, xb = boxes_xywh(a), boxes_xywh(b)
             small = (np.sqrt(xa[:, 2] * xa[:, 3])[:, None] < centre_max_px) & (np.sqrt(xb[:, 2] * xb[:, 3])[None, :] < centre_max_px)
             overlap |= (iou > centre_min_iou) & small & _mutual_centres(xa, xb)
+        if contain_min <= 1.0:
+            overlap |= (iou > contain_min_iou) & (_contained_fraction(boxes_xywh(a), boxes_xywh(b)) >= contain_min)
         allowed = overlap & compatible([x.label for x in a], [x.label for x in b])
         for i, j in greedy_match(iou, allowed):
             partner[i] = j

@@ -283,9 +283,10 @@ class GlobalTargetMap:
             # "visibility": the score removes only never-confirmed targets (in _commit_ids)
             rm = cfg.removal_threshold if cfg.confirmation == "score" else 0.0
             cm, cpx = cfg.centre_match_min_iou, cfg.centre_match_max_px
-            local = mix(boxes, local, th, conf, 1.0, pun, rm, compat, cm, cpx)  # (2) CNN boxes judged after (4)
-            glob = mix(tmp, local, th, conf, 1.0, 1.0, rm, compat, cm, cpx)  # (3) theta = 1: keep targets out of view
-            glob = mix(slam, glob, th, conf, pun, 1.0, rm, compat, cm, cpx)  # (4)
+            ct = (cfg.contain_match_min, cfg.contain_match_min_iou)
+            local = mix(boxes, local, th, conf, 1.0, pun, rm, compat, cm, cpx, *ct)  # (2) CNN boxes judged after (4)
+            glob = mix(tmp, local, th, conf, 1.0, 1.0, rm, compat, cm, cpx, *ct)  # (3) theta = 1: keep targets out of view
+            glob = mix(slam, glob, th, conf, pun, 1.0, rm, compat, cm, cpx, *ct)  # (4)
             # deferred punishment of CNN boxes that found no target in (2) or (4): new targets
             glob = [punish(b, pun) if b.target_id < 0 else b for b in glob]
             glob = [b for b in glob if b.score >= rm]
