@@ -74,6 +74,11 @@ class MotionMaskConfig:
     move_abs: float = 0.03
     # Depth-proportional part of the test above (fraction of z).
     move_rel: float = 0.015
+    # Tests 1 and 2 compare a reprojected point with the least / greatest depth of the
+    # (2 evidence_px + 1)^2 pixels around where it lands, not with one nearest pixel: depth steps
+    # and gaps of the point-rendered map otherwise give a static scene motion evidence at every
+    # object border (eval-orbit 9000: up to 18 % of the view masked). 0 = one pixel.
+    evidence_px: int = 1
     # Neighbouring pixels belong to the same segment when their depths differ by less than this
     # fraction of the depth (a depth step bounds an object) ...
     segment_depth_rel: float = 0.04
@@ -169,7 +174,8 @@ class MotionMasker:
                 depth_a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Live points with depth ``z`` (h, w) along the rays (rx (1, w), ry (h, 1): x / z and y / z
         of camera c) moved into camera a (T_ac) and projected: (their z in a, camera a's depth at
-        the nearest pixel, 0 where outside or behind).
+        the nearest pixel, 0 where outside or behind). ``depth_a`` may have channels (H, W, C):
+        each is looked up at the same pixel (the result is (h, w, C)).
 
         A point is z * (rx, ry, 1), so its k-th coordinate in a is z * (R[k,0] rx + R[k,1] ry +
         R[k,2]) + t[k]: the bracket is an outer sum of a row and a column, three full-size
@@ -185,6 +191,24 @@ class MotionMasker:
         u[behind] = -10.0  # outside: the border value
         # nearest-pixel lookup, 0 outside the image
         return za, cv2.remap(depth_a, u, v, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+    def _spread(self, depth: np.ndarray) -> np.ndarray:
+        """(H, W, 3) float32: ``depth`` and the least and greatest depth (0 = none) among the
+        valid pixels of its (2 evidence_px + 1)^2 neighbourhood. A static point reprojects within
+        about a pixel of where it was seen (pose error, rounding to the nearest pixel), so near a
+        depth step, or where a point-rendered map has a gap between a near object's surfels that
+        a farther surface shows through, a single lookup lands on either side at random: the
+        evidence tests compare with the whole neighbourhood (a point is in front only of what
+        lies behind it all around, and moved only when no neighbour has its depth)."""
+        r = self.config.evidence_px
+        if r <= 0:
+            return np.dstack([depth, depth, depth])
+        k = np.ones((2 * r + 1,) * 2, np.uint8)
+        big = np.float32(1e9)
+        lo = cv2.erode(np.where(depth > 0, depth, big), k)
+        lo[lo >= big] = 0.0
+        hi = cv2.dilate(depth, k)  # 0 (no depth) never wins a max
+        return np.dstack([depth, lo, hi])
 
     def _segments(self, depth: np.ndarray, normal: np.ndarray, valid: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
         """Smooth segments of the live frame: (count, labels HxW int32 with 0 = border, areas)."""
@@ -216,19 +240,23 @@ class MotionMasker:
         known = np.zeros(z.shape, bool)  # a stable model surface to compare with
         explained = np.zeros(z.shape, bool)
         if model is not None:
-            z_in_m, z_model = self._sample(z, rx, ry, model[1], model[2], model[0])
-            known = has & (z_model > 0)
-            front = known & (z_model - z_in_m > tol_front)
+            # model[0], old[0]: (H, W, 3) depth, neighbourhood least and greatest (_spread)
+            z_in_m, zm = self._sample(z, rx, ry, model[1], model[2], model[0])
+            lo, hi = zm[..., 1], zm[..., 2]
+            known = has & (lo > 0)
+            front = known & (lo - z_in_m > tol_front)
             if explained_too:
-                explained = known & (np.abs(z_model - z_in_m) <= tol_front)
+                explained = known & (z_in_m >= lo - tol_front) & (z_in_m <= hi + tol_front)
         moving = np.zeros(z.shape, bool) if moving_too else None
         if old is not None:
-            z_in_o, z_old = self._sample(z, rx, ry, old[1], old[2], old[0])
-            seen = has & (z_old > 0)
+            z_in_o, zo = self._sample(z, rx, ry, old[1], old[2], old[0])
+            lo, hi = zo[..., 1], zo[..., 2]
+            seen = has & (zo[..., 0] > 0)
             if moving_too:
-                moving = seen & (np.abs(z_old - z_in_o) > cfg.move_abs + cfg.move_rel * z)
+                tol_move = cfg.move_abs + cfg.move_rel * z
+                moving = seen & ((lo - z_in_o > tol_move) | (z_in_o - hi > tol_move))
             # appeared in front of what the older frame measured along the same ray
-            front |= seen & (z_old - z_in_o > tol_front)
+            front |= seen & (lo - z_in_o > tol_front)
         if explained_too:
             return front, moving, known, explained
         return front, moving, known
@@ -286,12 +314,12 @@ class MotionMasker:
         model = None
         if model_depth is not None and model_T_wc is not None:
             stable_depth = np.where(model_stable, model_depth, 0.0) if model_stable is not None else model_depth
-            model = (np.asarray(stable_depth, np.float32), np.linalg.inv(model_T_wc) @ T_wc,
+            model = (self._spread(np.asarray(stable_depth, np.float32)), np.linalg.inv(model_T_wc) @ T_wc,
                      model_intrinsics or self.intrinsics)
         old = None
         if self._history:
             old_depth, old_pose = self._history[0]
-            old = (old_depth, np.linalg.inv(old_pose) @ T_wc, self.intrinsics)
+            old = (self._spread(old_depth), np.linalg.inv(old_pose) @ T_wc, self.intrinsics)
         min_px = max(1, int(cfg.min_fraction * h * w))
         if not self.mask.any() and cfg.coarse_check and not self._may_hold_a_region(depth, model, old, exclude, min_px,
                                                                                    need_motion=self._idle):

@@ -339,3 +339,44 @@ def cv2_dilate(m: np.ndarray, r: int) -> np.ndarray:
     import cv2
 
     return cv2.dilate(m.view(np.uint8), np.ones((2 * r + 1,) * 2, np.uint8)).view(bool)
+
+
+def _box_on_wall(tx: float, gaps: bool = False) -> np.ndarray:
+    """Depth (INTR, metres) of a camera at x = tx looking down +z at a 0.5 x 0.4 m box face 1.5 m
+    away in front of a wall 3 m away; gaps: a point render's holes in the box (every other pixel of
+    every other row shows the wall behind it)."""
+    h, w = INTR.height, INTR.width
+    x = (np.arange(w) - INTR.cx) / INTR.fx * 1.5 + tx
+    y = (np.arange(h) - INTR.cy) / INTR.fy * 1.5
+    box = (np.abs(y)[:, None] <= 0.2) & (np.abs(x)[None, :] <= 0.25)
+    if gaps:
+        box[::2, ::2] = False
+    return np.where(box, 1.5, 3.0).astype(np.float32)
+
+
+def test_a_static_box_seen_through_a_gappy_model_render_and_past_its_edges_is_not_moving():
+    # Nothing moves; the camera slides sideways 4 mm per frame (the box's edges move 0.35 pixel
+    # per frame against the wall's 0.17, so nearest-pixel lookups at its edges land on the wall or
+    # the box by rounding), and the stable model render has a point render's holes in the box
+    # face, through which the wall shows. The point lookups of the old rule took both for motion
+    # evidence and masked the box; compared with the neighbourhood around where a point lands,
+    # neither is evidence and the mask stays empty.
+    from surfels.motion_mask import MotionMaskConfig, MotionMasker
+
+    h, w = INTR.height, INTR.width
+    normal = np.zeros((h, w, 3), np.float32)
+    normal[..., 2] = -1.0
+
+    def masked(cfg: MotionMaskConfig) -> list[float]:
+        masker = MotionMasker(INTR, cfg)
+        share = []
+        for i in range(30):
+            T = np.eye(4)
+            T[0, 3] = 0.004 * i
+            depth = _box_on_wall(T[0, 3])
+            share.append(masker.update(depth, normal, depth > 0, T, _box_on_wall(T[0, 3], gaps=True),
+                                       np.ones((h, w), bool), T, INTR).mean())
+        return share
+
+    assert max(masked(MotionMaskConfig())) == 0.0
+    assert max(masked(MotionMaskConfig(evidence_px=0))) > 0.05  # one-pixel lookups: the box is "dynamic"
