@@ -74,10 +74,10 @@ class MotionMaskConfig:
     move_abs: float = 0.03
     # Depth-proportional part of the test above (fraction of z).
     move_rel: float = 0.015
-    # Tests 1 and 2 compare a reprojected point with the least / greatest depth of the
-    # (2 evidence_px + 1)^2 pixels around where it lands, not with one nearest pixel: depth steps
-    # and gaps of the point-rendered map otherwise give a static scene motion evidence at every
-    # object border (eval-orbit 9000: up to 18 % of the view masked). 0 = one pixel.
+    # Tests 1 and 2 compare a reprojected point with the least / greatest depth of the pixels
+    # within this many pixels (a square) of where it lands, not with one nearest pixel: depth steps
+    # and gaps of the point-rendered map otherwise give a static scene motion evidence at object
+    # borders (eval-orbit 9000: up to 18 % of the view masked). 0 = one pixel.
     evidence_px: int = 1
     # Neighbouring pixels belong to the same segment when their depths differ by less than this
     # fraction of the depth (a depth step bounds an object) ...
