@@ -92,6 +92,10 @@ class MotionMaskConfig:
     min_fraction: float = 0.002
     # A region showed motion this frame when at least this fraction of its pixels moved.
     moving_fraction: float = 0.02
+    # Pixels that moved (test 2) where the stable map explains nothing join a dynamic region
+    # when smooth depth connects them to it: the part of a person in front of a background the
+    # map saw only around them, which test 1 cannot flag (walking seed 1: 20-50 % of the person).
+    grow_moving: bool = True
     # A region that showed no motion for this many frames is released (it stopped moving).
     release_frames: int = 15
     # When last frame's mask was empty, first test a quarter of the pixels (every other row and
@@ -399,6 +403,18 @@ class MotionMasker:
                 (s_front >= cfg.front_fraction * np.maximum(s_known, 1.0)) | (s_dyn >= cfg.front_fraction / 2 * area))
             grow[0] = False
             mask |= grow[labels]
+            if cfg.grow_moving:
+                # Moving pixels that the stable map does not explain, joined to a region through
+                # smooth depth: a person's torso in front of a background the map saw only
+                # around them (no stable surface to be in front of, test 1) moves with their
+                # legs. A smooth segment would not do: the feet join the person to the floor and
+                # the floor to the room. Background revealed behind a moving object moves too
+                # (it lies behind what the older frame saw) but meets it across a depth step.
+                nm, lab_m, _ = self._segments(depth, normal, valid & moving & ~explained)
+                touch = np.bincount(lab_m.ravel(), weights=mask.ravel(), minlength=nm) > 0
+                touch[0] = False
+                if touch.any():
+                    mask |= touch[lab_m]
         if cfg.dilate_px > 0 and mask.any():
             mask = cv2.dilate(mask.view(np.uint8), np.ones((2 * cfg.dilate_px + 1,) * 2, np.uint8)).view(bool) & has
 
