@@ -337,6 +337,10 @@ slam:
     min_fraction: 0.002
     # A region showed motion this frame when at least this fraction of its pixels moved.
     moving_fraction: 0.02
+    # Pixels that moved (test 2) where the stable map explains nothing join a dynamic region when
+    # smooth depth connects them to it: the part of a person in front of a background the map saw
+    # only around them, which test 1 cannot flag (walking seed 1: 20-50 % of the person).
+    grow_moving: true
     # A region that showed no motion for this many frames is released (it stopped moving).
     release_frames: 15
     # When last frame's mask was empty, first test a quarter of the pixels (every other row and

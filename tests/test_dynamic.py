@@ -380,3 +380,41 @@ def test_a_static_box_seen_through_a_gappy_model_render_and_past_its_edges_is_no
 
     assert max(masked(MotionMaskConfig())) == 0.0
     assert max(masked(MotionMaskConfig(evidence_px=0))) > 0.05  # one-pixel lookups: the box is "dynamic"
+
+
+def test_moving_pixels_in_front_of_unmapped_space_join_the_region_through_smooth_depth():
+    # A box walks away from the camera (5 cm per frame) in front of a wall 3 m away (so it is
+    # never in front of what an older frame saw there); a ramp (a floor
+    # seen edge-on) joins its bottom to the wall's without a depth step, so box, ramp and wall are
+    # one smooth segment. The map knows the wall stably only left of column 80: the box's left
+    # part is in front of it (test 1), its right part is in front of nothing the map knows. All of
+    # the box moves (test 2); moving pixels that smooth depth joins to the region are masked too.
+    from surfels.motion_mask import MotionMaskConfig, MotionMasker
+
+    h, w = INTR.height, INTR.width
+    normal = np.zeros((h, w, 3), np.float32)
+    normal[..., 2] = -1.0
+    rows, cols = slice(30, 70), slice(60, 100)
+    model = np.full((h, w), 3.0, np.float32)
+    model[:, 80:] = 0.0  # no stable surfel there
+
+    def frame(i: int) -> np.ndarray:
+        zb = 1.5 + 0.05 * i
+        depth = np.full((h, w), 3.0, np.float32)
+        depth[rows, cols] = zb
+        ramp = np.linspace(zb, 3.0, 42, dtype=np.float32)[1:-1]  # rows 70..109
+        depth[70:110, cols] = ramp[:, None]
+        return depth
+
+    def right_part_covered(cfg: MotionMaskConfig) -> float:
+        masker = MotionMasker(INTR, cfg)
+        T = np.eye(4)
+        for i in range(12):
+            depth = frame(i)
+            mask = masker.update(depth, normal, depth > 0, T, model, np.ones((h, w), bool), T, INTR)
+        assert mask[rows, 60:80].mean() > 0.95  # the part in front of the known wall
+        assert not mask[:, :50].any() and not mask[:, 110:].any()  # the wall stays out
+        return float(mask[rows, 80:100].mean())
+
+    assert right_part_covered(MotionMaskConfig()) > 0.95
+    assert right_part_covered(MotionMaskConfig(grow_moving=False)) < 0.5
