@@ -414,7 +414,11 @@ class MotionMasker:
                 touch = np.bincount(lab_m.ravel(), weights=mask.ravel(), minlength=nm) > 0
                 touch[0] = False
                 if touch.any():
-                    mask |= touch[lab_m]
+                    joined = touch[lab_m]
+                    mask |= joined
+                    # they persist like the region's own pixels (test 4): a person who stops to
+                    # pull a chair keeps their whole mask, not only the part the map sees behind
+                    core |= joined
         if cfg.dilate_px > 0 and mask.any():
             mask = cv2.dilate(mask.view(np.uint8), np.ones((2 * cfg.dilate_px + 1,) * 2, np.uint8)).view(bool) & has
 
