@@ -214,8 +214,9 @@ class MotionMasker:
         hi = cv2.dilate(depth, k)  # 0 (no depth) never wins a max
         return np.dstack([depth, lo, hi])
 
-    def _segments(self, depth: np.ndarray, normal: np.ndarray, valid: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
-        """Smooth segments of the live frame: (count, labels HxW int32 with 0 = border, areas)."""
+    def _segments(self, depth: np.ndarray, normal: np.ndarray | None, valid: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+        """Smooth segments of the live frame: (count, labels HxW int32 with 0 = border, areas);
+        normal None: bounded by depth steps only (no normal creases)."""
         cfg = self.config
         cos_thr = np.float32(np.cos(np.radians(cfg.segment_normal_deg)))
         inner = valid.copy()
@@ -225,8 +226,9 @@ class MotionMasker:
             a[axis], b[axis] = slice(1, None), slice(None, -1)
             a, b = tuple(a), tuple(b)
             step = np.abs(depth[a] - depth[b]) > cfg.segment_depth_rel * np.minimum(depth[a], depth[b])
-            crease = np.einsum("ijk,ijk->ij", normal[a], normal[b]) < cos_thr  # per-pixel dot product
-            cut = step | crease | ~valid[a] | ~valid[b]
+            cut = step | ~valid[a] | ~valid[b]
+            if normal is not None:
+                cut |= np.einsum("ijk,ijk->ij", normal[a], normal[b]) < cos_thr  # per-pixel dot product: a crease
             inner[a] &= ~cut
             inner[b] &= ~cut
         n, labels = cv2.connectedComponents(inner.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
@@ -410,7 +412,9 @@ class MotionMasker:
                 # legs. A smooth segment would not do: the feet join the person to the floor and
                 # the floor to the room. Background revealed behind a moving object moves too
                 # (it lies behind what the older frame saw) but meets it across a depth step.
-                nm, lab_m, _ = self._segments(depth, normal, valid & moving & ~explained)
+                # (no crease test: what separates a person from the floor is that the floor
+                # does not move)
+                nm, lab_m, _ = self._segments(depth, None, valid & moving & ~explained)
                 touch = np.bincount(lab_m.ravel(), weights=mask.ravel(), minlength=nm) > 0
                 touch[0] = False
                 if touch.any():
