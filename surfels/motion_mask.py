@@ -21,7 +21,9 @@ evidence is geometric and per frame, at the fusion resolution, after a first tra
    of it is unexplained (1) and it showed motion (2) within the last ``release_frames`` frames;
    it is dynamic once it has been a candidate for ``confirm_frames`` consecutive frames. Segment
    histories are carried from frame to frame per pixel (the camera moves a few pixels per frame;
-   a small dilation bridges that), so no object identities are needed.
+   a small dilation bridges that), so no object identities are needed. Pixels that moved where
+   the stable map explains nothing join a dynamic region when smooth depth connects them to it
+   (``grow_moving``: a person in front of a background the map saw only around them).
 4. *Persistence*: a pixel whose reprojection into the previous frame lands on that frame's
    dynamic regions (their unexplained pixels, before segment growth and border dilation) at the
    same depth (within the motion tolerance of test 2) belongs to a region again, whatever tests
