@@ -329,6 +329,11 @@ slam:
     move_abs: 0.03
     # Depth-proportional part of the test above (fraction of z).
     move_rel: 0.015
+    # Tests 1 and 2 compare a reprojected point with the least / greatest depth of the pixels
+    # within this many pixels (a square) of where it lands, not with one nearest pixel: depth
+    # steps and gaps of the point-rendered map otherwise give a static scene motion evidence at
+    # object borders (eval-orbit 9000: up to 18 % of the view masked). 0 = one pixel.
+    evidence_px: 1
     # Neighbouring pixels belong to the same segment when their depths differ by less than this
     # fraction of the depth (a depth step bounds an object) ...
     segment_depth_rel: 0.04
@@ -342,6 +347,10 @@ slam:
     min_fraction: 0.002
     # A region showed motion this frame when at least this fraction of its pixels moved.
     moving_fraction: 0.02
+    # Pixels that moved (test 2) where the stable map explains nothing join a dynamic region when
+    # smooth depth connects them to it: the part of a person in front of a background the map saw
+    # only around them, which test 1 cannot flag (walking seed 1: 20-50 % of the person).
+    grow_moving: true
     # A region that showed no motion for this many frames is released (it stopped moving).
     release_frames: 15
     # When last frame's mask was empty, first test a quarter of the pixels (every other row and
