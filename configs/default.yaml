@@ -781,7 +781,7 @@ detection:
     # random false-positive box side length range, as a fraction of the image's shorter side
     fp_max_size: 0.4
 
-# TargetMapConfig(iou_threshold: 'float' = 0.5, centre_match_min_iou: 'float' = 0.2, centre_match_max_px: 'float' = 48.0, contain_match_min: 'float' = 0.9, contain_match_min_iou: 'float' = 0.25, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 2, max_unconfirmed_frames: 'int' = 2, class_max_size_m: 'list[str]' = <factory>, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8, association: "Literal['exact', 'confusion_sets', 'any']" = 'confusion_sets', confusion_sets: 'list[list[str]]' = <factory>, class_fusion: "Literal['histogram', 'bayes']" = 'histogram', confirmation: "Literal['score', 'visibility']" = 'visibility', seen_window: 'int' = 50, min_seen_rate: 'float' = 0.25, remove_seen_rate: 'float' = 0.1, min_views_to_remove: 'int' = 6, min_rendered_fraction: 'float' = 0.2, merge_min_iou: 'float' = 0.4, fragment_min_contained: 'float' = 0.8, fragment_max_surfel_ratio: 'float' = 0.2, piece_max_growth: 'float' = -1.0, merge_exclusive: 'bool' = True, exclusive_max_together: 'float' = 0.5, exclusive_min_contained: 'float' = 0.1, geometry_component_voxel: 'float' = 0.05, geometry_component_in_association: 'bool' = True, min_object_surfels: 'int' = 20, min_object_fill: 'float' = 0.25, min_object_surfels_floor: 'int' = 5)
+# TargetMapConfig(iou_threshold: 'float' = 0.5, centre_match_min_iou: 'float' = 0.2, centre_match_max_px: 'float' = 48.0, contain_match_min: 'float' = 2.0, contain_match_min_iou: 'float' = 0.25, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 2, max_unconfirmed_frames: 'int' = 2, class_max_size_m: 'list[str]' = <factory>, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8, association: "Literal['exact', 'confusion_sets', 'any']" = 'confusion_sets', confusion_sets: 'list[list[str]]' = <factory>, class_fusion: "Literal['histogram', 'bayes']" = 'histogram', confirmation: "Literal['score', 'visibility']" = 'visibility', seen_window: 'int' = 50, min_seen_rate: 'float' = 0.25, remove_seen_rate: 'float' = 0.1, min_views_to_remove: 'int' = 6, min_rendered_fraction: 'float' = 0.2, merge_min_iou: 'float' = 0.4, fragment_min_contained: 'float' = 0.8, fragment_max_surfel_ratio: 'float' = 0.2, piece_max_growth: 'float' = -1.0, merge_exclusive: 'bool' = True, exclusive_max_together: 'float' = 0.5, exclusive_min_contained: 'float' = 0.1, geometry_component_voxel: 'float' = 0.05, geometry_component_in_association: 'bool' = True, min_object_surfels: 'int' = 20, min_object_fill: 'float' = 0.25, min_object_surfels_floor: 'int' = 5)
 targets:
   # IoU (eq. 7) a same-label pair must exceed to be rewarded in MIX. The paper gives none; chosen
   # by the sweep in bench/bench_targets.py on the four synthetic presets.
@@ -798,8 +798,11 @@ targets:
   # A pair with IoU <= iou_threshold is also associated when at least this fraction of the smaller
   # box lies inside the larger and their IoU exceeds ``contain_match_min_iou``: a desk whose
   # labelled surfels are only the part not hidden by chairs projects a box inside its detection,
-  # and the missed association made a second desk target. > 1 disables. Unitless.
-  contain_match_min: 0.9
+  # and the missed association made a second desk target. > 1 disables. Unitless. Off by default:
+  # on the real TUM sample it added three false targets (12 -> 15 static entries: a laptop over
+  # the front monitor, a far laptop, a second chair) and on the unseen orbit 9001 it lowered fused
+  # F 0.853 -> 0.812; 0.9 is the value it was tried with.
+  contain_match_min: 2.0
   # ... and only when their IoU exceeds this (a small box inside a large one of a compatible class
   # is not taken for it). Unitless, [0, 1).
   contain_match_min_iou: 0.25

@@ -39,7 +39,10 @@ class TargetMapConfig:
     # smaller box lies inside the larger and their IoU exceeds ``contain_match_min_iou``: a desk
     # whose labelled surfels are only the part not hidden by chairs projects a box inside its
     # detection, and the missed association made a second desk target. > 1 disables. Unitless.
-    contain_match_min: float = 0.9
+    # Off by default: on the real TUM sample it added three false targets (12 -> 15 static
+    # entries: a laptop over the front monitor, a far laptop, a second chair) and on the unseen
+    # orbit 9001 it lowered fused F 0.853 -> 0.812; 0.9 is the value it was tried with.
+    contain_match_min: float = 2.0
     # ... and only when their IoU exceeds this (a small box inside a large one of a compatible
     # class is not taken for it). Unitless, [0, 1).
     contain_match_min_iou: float = 0.25
