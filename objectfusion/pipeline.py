@@ -1,9 +1,9 @@
 """The ObjectFusion pipeline (the paper's Fig. 2), one frame at a time.
 
-Per frame: SLAM step (track + fuse). Frames selected by :mod:`objectfusion.keyframe_selection`
-(keyframes, or every n-th frame) go to the semantic stage (:mod:`objectfusion.semantic_worker`)
-with a render snapshot of the map at their pose (:mod:`objectfusion.semantic_view`): the
-detector runs, its boxes are fused with the target maps using the pose and depth of the frame it
+Per frame: SLAM step (track + fuse). Frames selected by
+:mod:`objectfusion.semantic_stage.frame_selection` (keyframes, or every n-th frame) go to the
+semantic stage (:mod:`objectfusion.semantic_stage.worker`) with a render snapshot of the map at
+their pose (:mod:`objectfusion.semantic_stage.render_snapshot`): the detector runs, its boxes are fused with the target maps using the pose and depth of the frame it
 was computed on (Algorithms 1-2), and the labeller picks the surfels of the snapshot each box
 labels (Algorithms 3-4), inline or on a worker thread. Each finished result is applied on the
 loop's thread at a frame boundary: the observations are fused into the surfels' labels (eq.
@@ -39,11 +39,11 @@ from objectfusion.labelling.labeller import SemanticLabeller, map_target_geometr
 from objectfusion.labelling.map_channels import ensure_label_channels, label_state, surfel_positions
 from objectfusion.labelling.visibility import relabel_instances, rendered_target_fractions
 from objectfusion.labelling.segmentation import segment_render
-from objectfusion.keyframe_selection import FrameSelector
+from objectfusion.semantic_stage.frame_selection import FrameSelector
 from objectfusion.thread_priority import priority_lowering
 from objectfusion.labelling.surfel_ids import SurfelIds
-from objectfusion.semantic_view import LabelFollowUp, take_view
-from objectfusion.semantic_worker import SemanticJob, SemanticResult, SemanticWorker
+from objectfusion.semantic_stage.render_snapshot import LabelFollowUp, take_view
+from objectfusion.semantic_stage.worker import SemanticJob, SemanticResult, SemanticWorker
 from objectfusion.targets.boxes import Box
 from objectfusion.targets.listing import min_listed_surfels
 from objectfusion.targets.map_deformation import apply_map_deformation

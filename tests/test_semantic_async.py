@@ -12,7 +12,7 @@ from detection.config import DetectionConfig
 from surfels.camera import Intrinsics
 
 from objectfusion.config import load_run_config
-from objectfusion.keyframe_selection import FrameSelector, pose_change, view_overlap
+from objectfusion.semantic_stage.frame_selection import FrameSelector, pose_change, view_overlap
 from objectfusion.run import run
 from objectfusion.synthetic import SyntheticSequence, write_sequence
 
@@ -101,7 +101,7 @@ def test_semantic_worker_runs_one_job_at_a_time_and_surfaces_errors():
     import threading
 
     from detection.scheduling import DetectionScheduler
-    from objectfusion.semantic_worker import SemanticJob, SemanticWorker
+    from objectfusion.semantic_stage.worker import SemanticJob, SemanticWorker
     from objectfusion.targets.config import TargetMapConfig
     from objectfusion.targets.target_map import GlobalTargetMap
 
