@@ -269,8 +269,10 @@ slam:
     # (surfels.tracking.color_time_motion) before projecting it, while ICP and the estimated pose
     # stay at the depth instant (the frame's timestamp by default, dataset.timestamp). Otherwise
     # the photometric term pulls the depth-instant pose towards the colour instant. No effect
-    # where the stamps agree (synthetic scenes, registered RealSense frames).
-    color_time_compensation: true
+    # where the stamps agree (synthetic scenes, registered RealSense frames). Off by default: on
+    # the TUM sample it changes the ATE by 0.01 mm and costs about 7 ms of tracking per frame
+    # (bench/bench_slam_stages.py --variant, same run: 100.6 vs 93.3 ms); try it on fast motion.
+    color_time_compensation: false
     # Initial pose for the next frame: "constant_velocity" (repeat the last motion) or "identity"
     # (last pose).
     init: constant_velocity
