@@ -187,6 +187,23 @@ def _shift_active(slam, W: np.ndarray) -> None:
     slam._good_poses[-2:] = [W @ p for p in slam._good_poses[-2:]]
 
 
+def _closing_slam(enabled: bool):
+    """A SurfelSLAM on the test room whose start view turns inactive after 8 frames, with loop
+    closure (``enabled``) trying a local closure every frame."""
+    import test_slam
+
+    from surfels.config import SLAMConfig
+    from surfels.slam import SurfelSLAM
+
+    cfg = SLAMConfig()
+    cfg.map.active_window = 8
+    cfg.loop_closure.enabled = enabled
+    cfg.loop_closure.local_every = 1
+    cfg.loop_closure.min_inactive_surfels = 500
+    cfg.loop_closure.min_inactive_coverage = 0.1
+    return SurfelSLAM(cfg, test_slam.INTR)
+
+
 def test_revisit_registers_against_the_inactive_model_and_state_survives():
     """No drift: when the start view's surfels, inactive by then, come back into view, the
     closure registers the frame against them; registrations that find them aligned make them
@@ -197,18 +214,12 @@ def test_revisit_registers_against_the_inactive_model_and_state_survives():
     import test_slam
     from test_slam import room_frame
 
-    from surfels.config import SLAMConfig
     from surfels.slam import SurfelSLAM
 
     torch.set_num_threads(1)
     poses = _pan(90)[:60]
-    cfg = SLAMConfig()
-    cfg.map.active_window = 8
-    cfg.loop_closure.enabled = True
-    cfg.loop_closure.local_every = 1
-    cfg.loop_closure.min_inactive_surfels = 500
-    cfg.loop_closure.min_inactive_coverage = 0.1
-    slam = SurfelSLAM(cfg, test_slam.INTR)
+    slam = _closing_slam(True)
+    cfg = slam.config
     for i, T in enumerate(poses):
         r = slam.step(dc_replace(room_frame(T, i), gt_pose=None))
         assert r.tracking_ok
@@ -274,11 +285,7 @@ def test_no_false_closure_after_an_odometry_error_on_a_smooth_room():
     residual, under a 1 cm residual floor)."""
     from dataclasses import replace as dc_replace
 
-    import test_slam
     from test_slam import room_frame
-
-    from surfels.config import SLAMConfig
-    from surfels.slam import SurfelSLAM
 
     torch.set_num_threads(1)
     poses = _pan(90)[:60]
@@ -287,13 +294,7 @@ def test_no_false_closure_after_an_odometry_error_on_a_smooth_room():
     T0inv = np.linalg.inv(poses[0])
     errors = {}
     for enabled in (False, True):
-        cfg = SLAMConfig()
-        cfg.map.active_window = 8
-        cfg.loop_closure.enabled = enabled
-        cfg.loop_closure.local_every = 1
-        cfg.loop_closure.min_inactive_surfels = 500
-        cfg.loop_closure.min_inactive_coverage = 0.1
-        slam = SurfelSLAM(cfg, test_slam.INTR)
+        slam = _closing_slam(enabled)
         for i, T in enumerate(poses):
             r = slam.step(dc_replace(room_frame(T, i), gt_pose=None))
             assert r.tracking_ok
