@@ -38,6 +38,7 @@ from typing import Literal
 import numpy as np
 import torch
 import torch.nn.functional as F
+from scipy.spatial.transform import Rotation
 
 from surfels.camera import Intrinsics
 from surfels.pyramid import (
@@ -308,8 +309,6 @@ def color_time_motion(prev_poses: list[np.ndarray] | np.ndarray, prev_stamps: li
     None when it cannot be known or does not matter: fewer than two poses, equal stamps, or the
     last two poses more than ``max_gap_s`` apart (no velocity worth extrapolating).
     """
-    from scipy.spatial.transform import Rotation
-
     dt = float(t_color) - float(t_depth)
     if len(prev_poses) < 2 or dt == 0.0:
         return None
@@ -322,6 +321,18 @@ def color_time_motion(prev_poses: list[np.ndarray] | np.ndarray, prev_stamps: li
     T[:3, :3] = Rotation.from_rotvec(a * Rotation.from_matrix(M[:3, :3]).as_rotvec()).as_matrix()
     T[:3, 3] = a * M[:3, 3]
     return T
+
+
+def _project(T_rc: np.ndarray, Kp: np.ndarray, vertex: torch.Tensor):
+    """One product for the live points ``vertex`` (3 x N, live camera frame) seen by the render
+    camera at ``T_rc``: returns (A, P, 1/z, uv). A (5 x 4) is [R | t] over ``Kp`` [R | t] (Kp: the
+    2 x 3 rows fx 0 cx / 0 fy cy); P (5 x N) the points in the render camera frame (rows 0-2) and
+    the numerators fx x + cx z, fy y + cy z (rows 3-4); uv (2 x N) their pixel coordinates."""
+    Rt = np.concatenate([T_rc[:3, :3], T_rc[:3, 3:4]], axis=1)
+    A = torch.as_tensor(np.concatenate([Rt, Kp @ Rt]), dtype=torch.float32, device=vertex.device)
+    P = torch.addmm(A[:, 3:], A[:, :3], vertex)
+    inv_z = P[2].clamp(min=1e-6).reciprocal_()
+    return A, P, inv_z, P[3:5] * inv_z
 
 
 def _rigid_inverse(T: np.ndarray) -> np.ndarray:
@@ -569,12 +580,8 @@ class FrameToModelTracker:
         # One product gives the live points in the render camera frame (rows 0-2) and the
         # numerators of their projection, fx x + cx z and fy y + cy z (rows 3-4).
         Kp = np.array([[K.fx, 0.0, K.cx], [0.0, K.fy, K.cy]])
-        Rt = np.concatenate([T_rc[:3, :3], T_rc[:3, 3:4]], axis=1)
-        A = torch.as_tensor(np.concatenate([Rt, Kp @ Rt]), dtype=torch.float32, device=dev)  # 5 x 4
-        P = torch.addmm(A[:, 3:], A[:, :3], live.vertex)
+        A, P, inv_z, uv = _project(T_rc, Kp, live.vertex)  # uv: 2 x N pixel coordinates in the render
         p, pz = P[:3], P[2]
-        inv_z = pz.clamp(min=1e-6).reciprocal_()
-        uv = P[3:5] * inv_z  # 2 x N pixel coordinates in the render
         # Nearest pixel, clamped onto the table's one-pixel border (which never associates);
         # points behind the camera go to border pixel 0.
         uvi = uv.round().clamp_(min=-1.0)
@@ -618,13 +625,8 @@ class FrameToModelTracker:
                 # The colour image was taken at another instant than the depth: a live pixel's
                 # intensity belongs to its point seen from the camera at that instant, i.e. moved
                 # by T_dc first (the pixel's depth stands in for the depth at the colour instant).
-                T_c = T_rc @ T_dc
-                Rt_c = np.concatenate([T_c[:3, :3], T_c[:3, 3:4]], axis=1)
-                A_c = torch.as_tensor(np.concatenate([Rt_c, Kp @ Rt_c]), dtype=torch.float32, device=dev)
-                P = torch.addmm(A_c[:, 3:], A_c[:, :3], live.vertex)
+                _, P, inv_z, uv = _project(T_rc @ T_dc, Kp, live.vertex)
                 p = P[:3]
-                inv_z = P[2].clamp(min=1e-6).reciprocal_()
-                uv = P[3:5] * inv_z
             # Bilinear samples of model intensity and (focal-scaled) gradient at the projected
             # live points; only ICP inliers take part (a weight of 0 for the rest).
             grid = torch.empty((1, 1, n_pts, 2), dtype=torch.float32, device=dev)
