@@ -45,7 +45,7 @@ import torch
 from surfels.deformation_graph import DeformationGraph, DeformationGraphConfig
 from surfels.keyframes import gray_image
 from surfels.render import render_map
-from surfels.trajectory import rotation_angle_deg
+from surfels.trajectory import rotation_angle_deg, scaled_motion
 
 
 @dataclass
@@ -254,16 +254,10 @@ def time_interpolated_history(poses: np.ndarray, H: np.ndarray, t_from: float, t
     (4x4) spread in time: pose k by ``H^s`` with s = clip((k - t_from) / (t_to - t_from), 0, 1)
     (rotation vector and translation scaled alike), so poses up to ``t_from`` stay and the pose
     at ``t_to`` moves by all of H."""
-    from scipy.spatial.transform import Rotation
-
     P = np.asarray(poses, dtype=np.float64)
     k = np.arange(len(P), dtype=np.float64)
     s = np.clip((k - t_from) / max(t_to - t_from, 1e-9), 0.0, 1.0)
-    rv = Rotation.from_matrix(H[:3, :3]).as_rotvec()
-    W = np.repeat(np.eye(4)[None], len(P), axis=0)
-    W[:, :3, :3] = Rotation.from_rotvec(s[:, None] * rv[None]).as_matrix()
-    W[:, :3, 3] = s[:, None] * H[:3, 3][None]
-    return W @ P
+    return scaled_motion(np.asarray(H, dtype=np.float64), s) @ P
 
 
 _NO_VIEW = "no inactive view"

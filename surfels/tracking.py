@@ -38,7 +38,6 @@ from typing import Literal
 import numpy as np
 import torch
 import torch.nn.functional as F
-from scipy.spatial.transform import Rotation
 
 from surfels.camera import Intrinsics
 from surfels.pyramid import (
@@ -53,7 +52,7 @@ from surfels.pyramid import (
     vertex_planes,
 )
 from surfels.records import MapRender
-from surfels.trajectory import rotation_angle_deg
+from surfels.trajectory import rotation_angle_deg, scaled_motion
 
 
 @dataclass
@@ -316,11 +315,7 @@ def color_time_motion(prev_poses: list[np.ndarray] | np.ndarray, prev_stamps: li
     if not 0.0 < span <= max_gap_s:
         return None
     M = _rigid_inverse(np.asarray(prev_poses[-2], dtype=np.float64)) @ np.asarray(prev_poses[-1], dtype=np.float64)
-    a = dt / span
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(a * Rotation.from_matrix(M[:3, :3]).as_rotvec()).as_matrix()
-    T[:3, 3] = a * M[:3, 3]
-    return T
+    return scaled_motion(M, dt / span)
 
 
 def _project(T_rc: np.ndarray, Kp: np.ndarray, vertex: torch.Tensor):

@@ -12,6 +12,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 
 def quaternion_to_matrix(q_xyzw: np.ndarray) -> np.ndarray:
@@ -63,6 +64,18 @@ def rotation_angle_deg(R: np.ndarray) -> float:
     """Angle of a rotation matrix in degrees."""
     c = (np.trace(R) - 1.0) / 2.0
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def scaled_motion(T: np.ndarray, s) -> np.ndarray:
+    """The rigid motion ``T`` (4x4) scaled by ``s`` (a number, or an array of them): rotation
+    vector and translation multiplied by s, so 0 is no motion and 1 is ``T``. Returns 4x4, or
+    (N, 4, 4) for N factors. (Exact on a screw motion's rotation; on its translation to first
+    order, which is all a fraction of a frame's motion needs.)"""
+    s_arr = np.atleast_1d(np.asarray(s, dtype=np.float64))
+    W = np.repeat(np.eye(4)[None], len(s_arr), axis=0)
+    W[:, :3, :3] = Rotation.from_rotvec(s_arr[:, None] * Rotation.from_matrix(T[:3, :3]).as_rotvec()[None]).as_matrix()
+    W[:, :3, 3] = s_arr[:, None] * np.asarray(T, dtype=np.float64)[:3, 3][None]
+    return W[0] if np.ndim(s) == 0 else W
 
 
 def read_tum_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
