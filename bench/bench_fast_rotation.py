@@ -15,7 +15,7 @@ out, so the tracked fraction is printed beside it), failures, lost intervals, tr
 frame and the speed ratio to the baseline measured in the same run.
 
     PYTHONPATH=$PWD .venv/bin/python bench/bench_fast_rotation.py [--frames 150] [--peak-rate 90]
-        [--amplitude 30] [--preset multi] [--seed 0] [--size 320x240] [--threads 1] [--json OUT]
+        [--amplitude 30] [--preset multi] [--seed 0] [--size 320x240] [--threads 1] [--json OUT] [--set key=value ...]
 """
 
 from __future__ import annotations
@@ -77,6 +77,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (shared 2-core machine: 1)")
     ap.add_argument("--identity", action="store_true", help="also run with the identity motion model")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="run-config override applied to every method, e.g. slam.loop_closure.enabled=true")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     w, h = (int(x) for x in args.size.lower().split("x"))
@@ -88,7 +90,10 @@ def main() -> None:
     print(f"# fast rotation: preset {args.preset} seed {args.seed}, {len(frames)} frames {w}x{h} @30 Hz, yaw sweep "
           f"+-{args.amplitude:g} deg, peak {peak:.0f} deg/s; machine: {platform.machine()} 2-core shared CPU (loaded), "
           f"torch threads {args.threads}")
-    base = SLAMConfig()
+    from objectfusion.config import RunConfig
+    from objectfusion.config.yaml_io import load
+
+    base = load(RunConfig, [], args.set).slam if args.set else SLAMConfig()
     methods = {
         "baseline": replace(base, tracking=replace(base.tracking, rotation_prealign=False)),
         "prealign": replace(base, tracking=replace(base.tracking, rotation_prealign=True)),

@@ -14,7 +14,7 @@ from the ground truth by more than 1 cm, measured after the ATE alignment of the
 trajectory).
 
     PYTHONPATH=$PWD .venv/bin/python bench/bench_loop_closure.py --scene synthetic [--frames 200]
-        [--active-window 40] [--drift-deg 0.15] [--drift-mm 1.0] [--threads 2]
+        [--active-window 40] [--drift-deg 0.15] [--drift-mm 1.0] [--threads 2] [--no-merge]
     PYTHONPATH=$PWD .venv/bin/python bench/bench_loop_closure.py --scene tum [--data ../shared/data/tum_fr1_xyz_250]
 
 Measured after the epoch restriction (the oldest piece of the inactive view only), the graph
@@ -135,9 +135,44 @@ def wall_slab(slam, seq) -> dict:
     y_wall = room.depth / 2.0
     d = np.abs(p[:, 1] - y_wall)
     slab = d < 0.05
-    return {"slab_surfels": int(slab.sum()), "off_plane_1cm": int((slab & (d > 0.01)).sum()),
-            "off_plane_fraction": float((slab & (d > 0.01)).sum() / max(slab.sum(), 1)),
-            "rms_distance_mm": float(np.sqrt(np.mean(d[slab] ** 2)) * 1e3) if slab.any() else float("nan")}
+    out = {"slab_surfels": int(slab.sum()), "off_plane_1cm": int((slab & (d > 0.01)).sum()),
+           "off_plane_fraction": float((slab & (d > 0.01)).sum() / max(slab.sum(), 1)),
+           "rms_distance_mm": float(np.sqrt(np.mean(d[slab] ** 2)) * 1e3) if slab.any() else float("nan")}
+    # The same slab against the plane fitted to its own surfels (least squares, SVD): a map that
+    # is one layer but shifted or tilted by the remaining drift lies on that plane; a double
+    # surface (two layers) does not, whatever the truth.
+    q = p[slab]
+    if len(q) >= 3:
+        c = q.mean(0)
+        n = np.linalg.svd(q - c, full_matrices=False)[2][-1]
+        e = np.abs((q - c) @ n)
+        out.update(off_fitted_plane_fraction=float((e > 0.01).mean()), fitted_rms_mm=float(np.sqrt(np.mean(e**2)) * 1e3))
+    return out
+
+
+def second_layer_fraction(slam, lo_m: float = 0.01, hi_m: float = 0.05) -> dict:
+    """Over the whole map's stable surfels: the fraction that have a second layer behind or in
+    front, i.e. a stable surfel facing the same way (normals within 30 degrees) whose centre lies
+    within the larger disc radius across the normal and between ``lo_m`` and ``hi_m`` along it. A
+    single surface has its neighbours in its own plane; two copies of one surface a centimetre
+    or more apart show here, whatever the ground truth (the map's own frame)."""
+    from scipy.spatial import cKDTree
+
+    m = slam.map
+    st = m.confidence >= slam.config.map.confidence_threshold
+    p, n, r = (x[st].double().numpy() for x in (m.position, m.normal, m.radius))
+    if len(p) < 2:
+        return {"stable_surfels": int(len(p)), "second_layer_fraction": float("nan")}
+    pairs = cKDTree(p).query_pairs(float(np.hypot(r.max(), hi_m)), output_type="ndarray")
+    i, j = pairs[:, 0], pairs[:, 1]
+    d = p[j] - p[i]
+    along = np.abs(np.einsum("ij,ij->i", d, n[i]))
+    across = np.linalg.norm(d - np.einsum("ij,ij->i", d, n[i])[:, None] * n[i], axis=1)
+    layer = (along >= lo_m) & (along <= hi_m) & (across <= np.maximum(r[i], r[j])) & (np.einsum("ij,ij->i", n[i], n[j]) > np.cos(np.radians(30)))
+    has = np.zeros(len(p), bool)
+    has[i[layer]] = True
+    has[j[layer]] = True
+    return {"stable_surfels": int(len(p)), "second_layer_fraction": float(has.mean())}
 
 
 def closure_errors(slam, stamp_of_index: dict, first_stamp: float, gt_t, gt_T) -> list[dict]:
@@ -166,6 +201,7 @@ def summarise(label, slam, ate, cost, elapsed, n) -> dict:
                      for c in ev.loop_closures],
         "rejected_closures": dict(ev.rejected_closures), "reactivations": ev.closure_reactivations,
         "failures": len(ev.failures),
+        "merged_surfels": slam._closer.stats["merged_surfels"] if slam._closer is not None else 0,
         "cost": {k: {"ms_mean": float(np.mean(v)), "fraction_of_frames": len(v) / n} for k, v in cost.items()},
         "seconds": elapsed,
     }
@@ -188,6 +224,8 @@ def main() -> None:
     ap.add_argument("--data", default="../shared/data/tum_fr1_xyz_250")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--save-maps", default=None, help="write each run's surfels (scene world frame) to PREFIX_<run>.npz")
+    ap.add_argument("--no-merge", action="store_true", help="keep both copies after a closure (loop_closure.merge.enabled false)")
     args = ap.parse_args()
 
     import torch
@@ -230,22 +268,31 @@ def main() -> None:
         cfg = SLAMConfig()
         cfg.map.active_window = args.active_window
         cfg.loop_closure.enabled = enabled
+        cfg.loop_closure.merge.enabled = not args.no_merge
         slam, ate, cost, elapsed = run(frames, K, cfg, drift, (args.drift_from, args.drift_to), gt_t, gt_T)
         row = summarise(label, slam, ate, cost, elapsed, len(frames))
         row["closure_errors"] = closure_errors(slam, {f.index: f.timestamp for f in frames}, frames[0].timestamp, gt_t, gt_T)
         row["false_closures"] = sum(e["false"] for e in row["closure_errors"])
         if args.scene == "synthetic":
             row["wall"] = wall_slab(slam, seq)
+            row["layers"] = second_layer_fraction(slam)
+        if args.save_maps:
+            m = slam.map
+            np.savez(f"{args.save_maps}_{'with' if enabled else 'without'}.npz", position=m.position.numpy(), normal=m.normal.numpy(),
+                     radius=m.radius.numpy(), confidence=m.confidence.numpy(), t=m.t.numpy(), t0=m.t0.numpy(),
+                     T0=seq.poses[0] if args.scene == "synthetic" else np.eye(4))
         rows.append(row)
     print(head + f"; torch threads {args.threads}; machine: 2-core shared CPU, loaded")
     for r in rows:
         print(f"{r['run']}: ATE {r['ate_rmse_m'] * 1e3:.2f} mm over {r['estimated']}/{r['frames']} frames, "
               f"{len(r['closures'])} closures {[(c['frame'], c['kind'], round(c['correction_m'] * 1e3, 1)) for c in r['closures']]}, "
-              f"rejected {r['rejected_closures']}, reactivations {r['reactivations']}, failures {r['failures']}, {r['seconds']:.1f} s")
+              f"rejected {r['rejected_closures']}, reactivations {r['reactivations']}, merged surfels {r['merged_surfels']}, "
+              f"failures {r['failures']}, {r['seconds']:.1f} s")
         print(f"   false closures: {r['false_closures']}; errors before -> after (mm): "
               f"{[(e['frame'], round(e['error_before_mm'], 1), round(e['error_after_mm'], 1)) for e in r['closure_errors']]}")
         if "wall" in r:
             print(f"   back wall: {r['wall']}")
+            print(f"   second layer (1-5 cm, map frame): {r['layers']}")
         print("   cost: " + ", ".join(f"{k[3:]} {v['ms_mean']:.1f} ms on {v['fraction_of_frames']:.0%} of frames" for k, v in r["cost"].items()))
     a0, a1 = rows[0]["ate_rmse_m"], rows[1]["ate_rmse_m"]
     print(f"ATE with / without loop closure: {a1 / a0:.2f} ({(1 - a1 / a0) * 100:.0f} % lower)")

@@ -45,12 +45,13 @@ DEFAULT_TUM = Path(__file__).resolve().parents[2] / "shared" / "data" / "tum_fr1
 # ------------------------------------------------------------------------------------ data
 
 
-def read_tum(folder: Path, max_frames: int | None):
-    """(frames, intrinsics, (gt stamps, gt poses)) of a TUM folder, through the project's reader."""
+def read_tum(folder: Path, max_frames: int | None, start: int = 0):
+    """(frames, intrinsics, (gt stamps, gt poses)) of a TUM folder, through the project's reader,
+    from frame ``start`` (0-based) on."""
     from objectfusion.datasets import DatasetConfig, open_dataset
     from surfels.trajectory import read_tum_trajectory
 
-    ds = open_dataset(folder, DatasetConfig(max_frames=max_frames or None))
+    ds = open_dataset(folder, DatasetConfig(start=start, max_frames=max_frames or None))
     frames = [f for f in ds]
     for f in frames:
         f.gt_pose = None  # the engines under test must not see the ground truth

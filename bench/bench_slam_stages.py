@@ -2,7 +2,7 @@
 each given override, one variant after the other in one process (same frames, decoded before
 timing), so that what each per-frame stage costs can be read as a difference in the same run.
 
-    PYTHONPATH=$PWD .venv/bin/python bench/bench_slam_stages.py [--data DIR] [--frames N] [--threads 2]
+    PYTHONPATH=$PWD .venv/bin/python bench/bench_slam_stages.py [--data DIR] [--start S] [--frames N] [--threads 2]
         [--variant "slam.tracking.rotation_prealign=false" ...]
 
 A variant is one or more ``key=value`` overrides separated by spaces. Prints per variant the
@@ -28,13 +28,14 @@ from surfels.evaluation import ate_rmse
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", type=Path, default=DEFAULT_TUM)
+    ap.add_argument("--start", type=int, default=0, help="first frame (0-based), e.g. 100 to check on frames not tuned on")
     ap.add_argument("--frames", type=int, default=None)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--variant", action="append", default=[])
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    frames, K, (gt_t, gt_T) = read_tum(args.data, args.frames)
-    print(f"machine: {platform.machine()}, torch threads {args.threads}; {len(frames)} frames of {args.data}")
+    frames, K, (gt_t, gt_T) = read_tum(args.data, args.frames, args.start)
+    print(f"machine: {platform.machine()}, torch threads {args.threads}; {len(frames)} frames of {args.data} from frame {args.start}")
     for variant in [""] + args.variant:
         cfg = load(RunConfig, [], variant.split()).slam
         t0 = time.perf_counter()

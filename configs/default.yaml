@@ -670,6 +670,28 @@ slam:
       # Levenberg damping added to the normal equations' diagonal (keeps nodes that no constraint
       # reaches, through their graph neighbours only, well defined).
       damping: 1.0e-06
+
+    # When two surfels of different copies of a surface count as one.
+    merge:
+      # Merge after each accepted loop closure (and after a view found aligned is reactivated,
+      # whose two copies coincide already). Off = both copies stay (before issue 11, session 8).
+      enabled: true
+      # Largest distance along the kept surfel's normal: max_normal_distance_m plus
+      # max_normal_distance_rel times the surfel's distance from the closing camera (metres), the
+      # tolerance fusion's association gives a measurement at that depth (FusionConfig
+      # assoc_depth_abs / assoc_depth_rel: 1 cm + 2 %), so two surfels that fusion would take for
+      # one surface are one. The copies a closure brings together lie within its residual (7-9 mm
+      # on the synthetic drift loop), the surface's own noise being larger far away.
+      max_normal_distance_m: 0.01
+      # Largest distance along the kept surfel's normal: max_normal_distance_m plus
+      # max_normal_distance_rel times the surfel's distance from the closing camera (metres), the
+      # tolerance fusion's association gives a measurement at that depth (FusionConfig
+      # assoc_depth_abs / assoc_depth_rel: 1 cm + 2 %), so two surfels that fusion would take for
+      # one surface are one. The copies a closure brings together lie within its residual (7-9 mm
+      # on the synthetic drift loop), the surface's own noise being larger far away.
+      max_normal_distance_rel: 0.02
+      # Largest angle between the two normals (degrees; fusion's association uses 30).
+      max_normal_angle_deg: 30.0
   # Where poses come from: "tracking" (frame-to-model ICP + RGB) or "ground_truth" (fuse with
   # frame.gt_pose, e.g. mapping with motion-capture poses; frames without gt_pose fail).
   pose_source: tracking

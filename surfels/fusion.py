@@ -290,10 +290,12 @@ def clean_map(
     index: torch.Tensor | None = None,
     T_wc: np.ndarray | None = None,
     extra: torch.Tensor | None = None,
+    on_remap=None,
 ) -> int:
     """Remove unstable surfels past their window and (if enabled and ``meas``/``index``/``T_wc`` are
     given) unstable surfels in free space, and the surfels of ``extra`` ((N,) bool, e.g. stable
-    ones in free space, :mod:`surfels.free_space`). Returns the number removed. Compacts every channel."""
+    ones in free space, :mod:`surfels.free_space`). Returns the number removed. Compacts every channel;
+    ``on_remap``, when given, is called with the removal's old -> new row map (holders of rows follow it)."""
     if len(surfel_map) == 0:
         return 0
     drop = unstable_mask(surfel_map, frame, map_config)
@@ -303,5 +305,7 @@ def clean_map(
         drop |= free_space_mask(surfel_map, index, meas, T_wc, frame, fusion, map_config)
     n = int(drop.sum())
     if n:
-        surfel_map.remove(drop)
+        remap = surfel_map.remove(drop)
+        if on_remap is not None:
+            on_remap(remap)
     return n

@@ -45,6 +45,7 @@ import torch
 from surfels.deformation_graph import DeformationGraph, DeformationGraphConfig
 from surfels.keyframes import gray_image
 from surfels.render import render_map
+from surfels.surfel_merge import SurfelMergeConfig, in_view, merge_copies
 from surfels.trajectory import rotation_angle_deg, scaled_motion
 
 
@@ -184,6 +185,10 @@ class LoopClosureConfig:
     # reaches: ATE 8.36 mm with "graph", 4.69 mm with "time" (10.33 mm without closure).
     history: Literal["time", "graph"] = "time"
     deformation: DeformationGraphConfig = field(default_factory=DeformationGraphConfig)
+    # After a closure brought the two copies of the place in view together (and after an aligned
+    # view is reactivated), merge the active copy's surfels into the inactive copy's that they
+    # coincide with (surfels.surfel_merge), so the revisited surface is one layer again.
+    merge: SurfelMergeConfig = field(default_factory=SurfelMergeConfig)
 
 
 @dataclass
@@ -201,6 +206,20 @@ class MapDeformation:
     graph: DeformationGraph
     map_generation: int
     surfel_displacement: torch.Tensor
+
+    def follow(self, smap, remap: torch.Tensor | None = None) -> None:
+        """Keep :attr:`surfel_displacement` row-aligned with ``smap`` (a SurfelMap) as the frame
+        goes on: rows appended since (new surfels, not moved) get a zero displacement, and a
+        removal's old -> new row map ``remap`` (:meth:`surfels.map.SurfelMap.keep`) compacts them;
+        :attr:`map_generation` becomes the map's."""
+        d = self.surfel_displacement
+        n = len(remap) if remap is not None else len(smap)
+        if len(d) < n:
+            d = torch.cat([d, d.new_zeros((n - len(d), 3))])
+        if remap is not None:
+            d = d[remap.to(d.device) >= 0]
+        self.surfel_displacement = d
+        self.map_generation = int(smap.generation)
 
     def deform_points(self, points_w: np.ndarray) -> np.ndarray:
         """(P, 3) world points (metres) moved with the graph by their nearest nodes in space."""
@@ -279,8 +298,14 @@ class LoopCloser:
         self.config = config
         self.pending: list[MapDeformation] = []
         """Deformations applied since the last :meth:`pop_deformations`."""
-        self.stats = {"local_checks": 0, "global_checks": 0}
+        self.stats = {"local_checks": 0, "global_checks": 0, "merged_surfels": 0}
         self._reg_tracker = None
+
+    def follow_map(self, smap, remap: torch.Tensor | None = None) -> None:
+        """Re-align the pending deformations' rows with ``smap`` after appends and a removal
+        (``remap``): :meth:`MapDeformation.follow`."""
+        for d in self.pending:
+            d.follow(smap, remap)
 
     def pop_deformations(self) -> list[MapDeformation]:
         out, self.pending = self.pending, []
@@ -312,6 +337,9 @@ class LoopCloser:
             elif why != _NO_VIEW:
                 ev.rejected_closures[why] = ev.rejected_closures.get(why, 0) + 1
         db = slam.keyframes
+        if len(inactive) != len(smap):
+            # A reactivated view merged its two copies (rows removed): the inactive set anew.
+            inactive = ~slam.active_mask() & smap.stable_mask(slam.config.map.confidence_threshold)
         if cfg.global_every > 0 and db is not None and len(db) and now % cfg.global_every == 0:
             t = time.perf_counter()
             self.stats["global_checks"] += 1
@@ -430,9 +458,12 @@ class LoopCloser:
             if not after <= cfg.max_residual_ratio * before:
                 aligned = True  # the copies agree as well before as after: nothing to close
         if aligned:
-            # Aligned already: the old surface is simply taken back into the active model.
+            # Aligned already: the old surface is simply taken back into the active model, and
+            # the active copy of it merged into it.
+            was_active = slam.active_mask()
             seen = inactive_render.index[inactive_render.index >= 0]
             smap.t[seen] = now
+            self._merge(slam, pose, was_active)
             return pose, _REACTIVATED
         # Constraints: the active model in view moves by H; the inactive model in view stays.
         K_r = slam._tracking_render_intrinsics()
@@ -467,6 +498,7 @@ class LoopCloser:
         if not err <= cfg.max_constraint_error_m:
             return pose, "deformation misses its constraints"
         # Apply: surfels, pose history, keyframes.
+        was_active = slam.active_mask()
         old = smap.position.clone()
         new_pos, new_n = graph.deform(smap.position, times, normals=smap.normal)
         smap.position.copy_(new_pos)
@@ -478,6 +510,9 @@ class LoopCloser:
             slam._deform_history(graph)
         seen = pin_render.index[pin_render.index >= 0]
         smap.t[seen] = now  # the old surface in view is active again: fusion merges into it
+        remap, merged = self._merge(slam, T_new, was_active)
+        if remap is not None:
+            old = old[remap >= 0]  # the rows that stayed (in order); merged ones moved by the average
         self.pending.append(MapDeformation(int(frame.index), kind, graph, int(smap.generation), smap.position - old))
         slam.events.loop_closures.append({
             "frame": int(frame.index), "kind": kind, "keyframe": int(keyframe),
@@ -485,9 +520,23 @@ class LoopCloser:
             "constraint_error_m": err, "inliers": int(res.stats["inliers"]),
             "icp_rmse_m": float(res.stats["icp_rmse_m"]), "ms": (time.perf_counter() - t0) * 1e3,
             "pose_before": np.asarray(pose, dtype=np.float64).round(6).tolist(),
-            "pose_after": T_new.round(6).tolist(),
+            "pose_after": T_new.round(6).tolist(), "merged_surfels": int(merged),
         })
         return T_new, None
+
+    def _merge(self, slam, pose: np.ndarray, was_active: torch.Tensor):
+        """Merge the active copy (``was_active``: active before the closure reactivated the old
+        surface) into the inactive one within the view at ``pose`` (surfels.surfel_merge).
+        Returns (the removal's old -> new row map or None, surfels merged away)."""
+        mc = self.config.merge
+        if not mc.enabled:
+            return None, 0
+        smap = slam.map
+        K = slam.fuse_intrinsics
+        region = in_view(smap, pose, K.width, K.height, K.fx, K.fy, K.cx, K.cy, slam.config.fusion.depth_max)
+        remap, merged = merge_copies(smap, was_active & region, ~was_active & region, mc, eye=np.asarray(pose)[:3, 3])
+        self.stats["merged_surfels"] += merged
+        return remap, merged
 
     # ------------------------------------------------------------------------------------------
 
@@ -495,7 +544,7 @@ class LoopCloser:
         """Counters and, given the SLAM's ``events``, its closure record (accepted closures,
         rejections by reason, reactivations): plain JSON values. Pending deformations are consumed
         each frame and not saved; the graph of a closure is applied at once and not kept."""
-        out = {"local_checks": int(self.stats["local_checks"]), "global_checks": int(self.stats["global_checks"])}
+        out = {k: int(self.stats[k]) for k in ("local_checks", "global_checks", "merged_surfels")}
         if events is not None:
             out.update(loop_closures=[dict(c) for c in events.loop_closures],
                        rejected_closures={str(k): int(v) for k, v in events.rejected_closures.items()},
@@ -504,7 +553,7 @@ class LoopCloser:
 
     def load_state_dict(self, state: dict, events=None) -> None:
         """Restore :meth:`state_dict` (into ``events`` too, when given)."""
-        self.stats = {"local_checks": int(state.get("local_checks", 0)), "global_checks": int(state.get("global_checks", 0))}
+        self.stats = {k: int(state.get(k, 0)) for k in ("local_checks", "global_checks", "merged_surfels")}
         if events is not None:
             events.loop_closures = [dict(c) for c in state.get("loop_closures", [])]
             events.rejected_closures = {str(k): int(v) for k, v in state.get("rejected_closures", {}).items()}

@@ -325,3 +325,23 @@ def test_time_interpolated_history_spreads_the_correction_between_its_times():
     half[:3, :3] = Rotation.from_rotvec([0.0, 0.0, 0.01]).as_matrix()
     half[:3, 3] = [0.0, 0.02, 0.0]
     np.testing.assert_allclose(out[4], half @ poses[4], atol=1e-12)  # halfway: half of it
+
+
+def test_deformation_rows_follow_the_map_through_appends_and_removals():
+    """A closure's per-surfel displacements stay row-aligned with the map while the rest of the
+    frame appends new surfels (not moved: zero) and cleaning removes some (their rows go), so the
+    pipeline can apply the deformation with the map's instance ids after the step."""
+    m = SurfelMap(16)
+    pos = torch.tensor([[float(i), 0.0, 1.0] for i in range(4)])
+    m.append(pos, torch.tensor([[0.0, 0.0, -1.0]]).repeat(4, 1), torch.zeros(4, 3), torch.full((4,), 0.01), torch.ones(4), 0)
+    disp = torch.tensor([[1.0, 0, 0], [2.0, 0, 0], [3.0, 0, 0], [4.0, 0, 0]])
+    d = MapDeformation(5, "local", None, m.generation, disp)
+    m.append(pos[:2] + 10, torch.tensor([[0.0, 0.0, -1.0]]).repeat(2, 1), torch.zeros(2, 3), torch.full((2,), 0.01), torch.ones(2), 5)
+    drop = torch.tensor([False, True, False, False, True, False])  # an old row and a new one
+    remap = m.remove(drop)
+    d.follow(m, remap)
+    assert d.map_generation == m.generation and len(d.surfel_displacement) == len(m) == 4
+    assert d.surfel_displacement[:, 0].tolist() == [1.0, 3.0, 4.0, 0.0]
+    m.append(pos[:1], torch.tensor([[0.0, 0.0, -1.0]]), torch.zeros(1, 3), torch.full((1,), 0.01), torch.ones(1), 6)
+    d.follow(m)
+    assert d.surfel_displacement[:, 0].tolist() == [1.0, 3.0, 4.0, 0.0, 0.0]
