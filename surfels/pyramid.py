@@ -166,6 +166,23 @@ def sobel_gradients(image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return gu, gv
 
 
+def fill_holes(image: torch.Tensor, valid: torch.Tensor, passes: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+    """(image, valid) with the invalid pixels of an HxW image that have a valid 3x3 neighbour set
+    to the mean of those neighbours, ``passes`` times (each pass reaches one pixel farther); valid
+    pixels keep their value. For rendered model images, whose point render leaves holes."""
+    x = image.to(torch.float32)
+    v = valid
+    ones = torch.ones((1, 1, 3, 3), dtype=torch.float32, device=image.device)
+    for _ in range(passes):
+        vf = v.to(torch.float32)
+        num = F.conv2d((x * vf)[None, None], ones, padding=1)[0, 0]
+        den = F.conv2d(vf[None, None], ones, padding=1)[0, 0]
+        new = ~v & (den > 0)
+        x = torch.where(new, num / den.clamp(min=1.0), x)
+        v = v | new
+    return x, v
+
+
 def erode_valid(valid: torch.Tensor, radius: int = 1) -> torch.Tensor:
     """Shrink a bool mask by ``radius`` pixels (a pixel stays True only if its square neighbourhood is)."""
     h, w = valid.shape

@@ -44,6 +44,7 @@ from surfels.pyramid import (
     downsample_depth,
     downsample_intensity,
     erode_valid,
+    fill_holes,
     intensity_from_rgb,
     level_intrinsics,
     normal_planes,
@@ -160,6 +161,17 @@ class TrackingConfig:
     # the TUM sample it changes the ATE by 0.01 mm and costs about 7 ms of tracking per frame
     # (bench/bench_slam_stages.py --variant, same run: 100.6 vs 93.3 ms); try it on fast motion.
     color_time_compensation: bool = False
+    # Fill the holes of the rendered model's intensity image before the photometric term reads
+    # it, by this many passes of a 3x3 mean over the valid neighbours (normalised convolution;
+    # geometry, i.e. ICP, is untouched). The prediction is a point render, one pixel per surfel
+    # (render.splat_max 0): at the finest tracked level a third to a half of its pixels hold no
+    # surfel (TUM sample 320x240: 36-56 % valid), and the Sobel gradient needs a valid 3x3
+    # neighbourhood, which leaves 0.3-8 % of the pixels to the photometric term there (coarser
+    # levels fill their holes when they are downsampled). One pass leaves 90 % of the pixels to
+    # it. Off (0) by default: on the TUM sample's frames 0-149 the ATE moves 13.20 -> 13.18 mm
+    # with 1 or 2 passes (bench/bench_slam_stages.py --frames 150 --variant, same run), no gain
+    # worth a default; the photometric term's weight at the finest level does not limit the ATE there.
+    model_photo_fill: int = 0
     # Initial pose for the next frame: "constant_velocity" (repeat the last motion) or "identity" (last pose).
     init: Literal["constant_velocity", "identity"] = "constant_velocity"
     # A frame with fewer valid depth pixels than this (at full resolution) fails with "no depth".
@@ -541,6 +553,8 @@ class FrameToModelTracker:
                 vert, nrm, valid = vert[:, s[0], s[1]], nrm[:, s[0], s[1]], valid[s]
                 if img is not None:
                     img, img_valid = downsample_intensity(img, img_valid)
+            if lvl == base and img is not None and cfg.model_photo_fill > 0:
+                img, img_valid = fill_holes(img, img_valid, cfg.model_photo_fill)
             if lvl < cfg.finest_level:
                 levels.append(None)
                 continue

@@ -62,3 +62,15 @@ def test_in_view_selects_the_frustum():
     m.append(pos, torch.tensor([[0.0, 0.0, -1.0]]).repeat(4, 1), torch.zeros(4, 3), torch.full((4,), 0.01), torch.ones(4), 0)
     got = in_view(m, np.eye(4), 64, 48, 50.0, 50.0, 31.5, 23.5, max_depth_m=4.0)
     assert got.tolist() == [True, False, False, False]
+
+
+def test_the_tolerance_grows_with_depth_as_fusion_association():
+    """1 cm + 2 % of the distance from the closing camera: copies 3 cm apart are one surface 2 m
+    away (tolerance 5 cm), two surfaces 0.5 m away (2 cm)."""
+    for z, expect in ((2.0, 100), (0.5, 0)):
+        m = SurfelMap(capacity=256)
+        _wall(m, z, conf=30.0, t=0)
+        _wall(m, z + 0.03, conf=10.0, t=100)
+        source = torch.arange(len(m)) >= 100
+        _, merged = merge_copies(m, source, ~source, SurfelMergeConfig(), eye=np.zeros(3))
+        assert merged == expect

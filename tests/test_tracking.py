@@ -404,3 +404,15 @@ def test_colour_taken_at_another_instant_is_compared_from_where_it_was_taken():
     assert pose_error(plain.T_wc, T_live)[0] > 7.0  # pulled towards the colour instant
     dt_mm, dr_deg = pose_error(known.T_wc, T_live)
     assert dt_mm < 1.0 and dr_deg < 0.1, (dt_mm, dr_deg)
+
+
+def test_fill_holes_sets_a_hole_to_the_mean_of_its_valid_neighbours():
+    from surfels.pyramid import fill_holes
+
+    img = torch.tensor([[1.0, 2.0, 3.0], [4.0, 0.0, 6.0], [7.0, 8.0, 0.0]])
+    valid = torch.tensor([[True, True, True], [True, False, True], [True, True, False]])
+    out, v = fill_holes(img, valid, 1)
+    assert v.all()
+    assert out[1, 1].item() == pytest.approx((1 + 2 + 3 + 4 + 6 + 7 + 8) / 7)
+    assert out[2, 2].item() == pytest.approx((6 + 8) / 2)  # its valid neighbours before the pass
+    assert torch.equal(out[valid], img[valid])
