@@ -53,14 +53,17 @@ from surfels.trajectory import rotation_angle_deg, scaled_motion
 class LoopClosureConfig:
     """When closures are tried and what a registration must show to be accepted."""
 
-    # Try local and global loop closures at all. On the synthetic loop with drift injected into
-    # the odometry (bench/bench_loop_closure.py) it lowers the ATE by 55 % (10.33 -> 4.69 mm, one
-    # local closure at the loop's end; seed 1: 62 %, one global closure); on the TUM sample
-    # (40-frame active window) it applies no correction (12.45 -> 12.31 mm, 0 false closures).
-    # Off by default: not yet checked on the other presets (bench_presets, bench_fast_rotation,
-    # bench_noisy_tracking), and on noisy 160x120 frames, where tracking itself drifts 15 cm, it
-    # closes nothing.
-    enabled: bool = False
+    # Try local and global loop closures at all. On by default (issue 11, session 8), since
+    # every check holds with it on: the synthetic loop with drift injected into the odometry
+    # (bench/bench_loop_closure.py) 10.33 -> 4.33 mm ATE (58 % lower, one local closure, 0 false);
+    # the TUM sample 12.36 mm both ways (the default 200-frame active window leaves nothing
+    # inactive in 250 frames; with a 40-frame window 12.48 -> 12.40 mm, 4 aligned views
+    # reactivated and merged, 0 false closures); the presets single, multi, occlusion and
+    # moving (300 frames 320x240 with noise, drift-free) have the same ATE to 0.01 mm (5.79,
+    # 1.82, 1.30, 1.84) and the same map, no closure or reactivation, checks costing 31-125 ms
+    # on 2-6 % of the frames; bench_noisy_tracking (14 frames) and bench_fast_rotation (150
+    # frames) end before any surfel can go inactive. Off = frame-to-model tracking alone.
+    enabled: bool = True
     # Local closure: register the live frame against the inactive model every this many frames
     # (1 = every tracked frame, as ElasticFusion). Each try renders the inactive model (about a
     # tracking render) and, when it covers enough of the view, runs one tracking solve.

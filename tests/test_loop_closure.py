@@ -225,6 +225,9 @@ def test_revisit_registers_against_the_inactive_model_and_state_survives():
         assert r.tracking_ok
     ev = slam.events
     assert ev.closure_reactivations >= 1
+    # the start view's active copy, mapped again while it came back, coincides with the old one
+    # and was merged into it (surfels.surfel_merge)
+    assert slam._closer.stats["merged_surfels"] > 0
     # every accepted closure corrected the pose by less than the tracker's gate and its graph met
     # its constraints within the acceptance bound
     for c in ev.loop_closures:
@@ -236,12 +239,13 @@ def test_revisit_registers_against_the_inactive_model_and_state_survives():
     assert fresh.events.closure_reactivations == ev.closure_reactivations
     assert fresh.events.rejected_closures == ev.rejected_closures
     assert fresh.events.loop_closures == ev.loop_closures
+    assert fresh._closer.stats == slam._closer.stats
 
 
-def test_loop_closure_is_off_by_default():
+def test_loop_closure_is_on_by_default():
     from surfels.config import SLAMConfig
 
-    assert SLAMConfig().loop_closure.enabled is False
+    assert SLAMConfig().loop_closure.enabled is True
 
 
 def _plane_render(z: float, T_wc: np.ndarray):
