@@ -17,6 +17,25 @@ trajectory).
         [--active-window 40] [--drift-deg 0.15] [--drift-mm 1.0] [--threads 2] [--no-merge]
     PYTHONPATH=$PWD .venv/bin/python bench/bench_loop_closure.py --scene tum [--data ../shared/data/tum_fr1_xyz_250]
 
+With the merge of the two copies after a closure (surfels.surfel_merge; issue 11, session 8;
+2-core shared CPU, load ~15-20, torch threads 1); "second layer": stable surfels with another
+stable surfel facing the same way 1-5 cm along their normal and within their disc
+(second_layer_fraction), over the whole map in its own frame:
+
+- ``--scene synthetic --frames 160 --width 160 --height 120 --noise 0 --active-window 25
+  --drift-deg 0.03 --drift-mm 0.3``: ATE 10.33 mm without, 4.33 mm with loop closure (58 % lower),
+  one local closure at frame 136, 0 false closures. Second layer: 12.3 % without closure, 18.5 %
+  with closure and ``--no-merge``, 13.3 % with the merge (2427 surfels merged; stable surfels
+  13265 -> 11074). The back wall's slab: 123 surfels, 88.6 % more than 1 cm off the true plane
+  without, 143 and 85.3 % with closure, merge or not; against the plane fitted to the slab's own
+  surfels 0.8 % without and 2.8 % with closure: the back wall is one layer in every run, shifted by
+  drift, and its old surfels are out of the closing view, so the merge leaves it as it is.
+- ``--scene tum --active-window 40``: ATE 12.48 mm without, 12.40 mm with, 0 closures, 4 aligned
+  views reactivated and merged (36045 surfels), 0 false closures.
+- the presets (``--preset P --frames 300 --width 320 --height 240 --noise 1 --active-window 200
+  --drift-deg 0 --drift-mm 0``): single 5.79, multi 1.82, occlusion 1.30, moving 1.84 mm both ways;
+  no closure and no reactivation, so the same map.
+
 Measured after the epoch restriction (the oldest piece of the inactive view only), the graph
 ordered by last-fused time and the history correction spread in time (issue 11, session 7;
 2-core shared CPU, load ~15, torch threads 1):
