@@ -353,6 +353,10 @@ slam:
     # smooth depth connects them to it: the part of a person in front of a background the map saw
     # only around them, which test 1 cannot flag (walking seed 1: 20-50 % of the person).
     grow_moving: true
+    # Pixels of a joining segment that the stable map explains (at its surface: the floor a person
+    # stands on) join only within this many pixels of the region (at the fusion resolution); the
+    # unexplained rest of the segment joins wherever it is.
+    grow_explained_px: 8
     # A region that showed no motion for this many frames is released (it stopped moving).
     release_frames: 15
     # When last frame's mask was empty, first test a quarter of the pixels (every other row and

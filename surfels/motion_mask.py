@@ -52,6 +52,7 @@ from collections import deque
 
 import cv2
 import numpy as np
+from scipy import ndimage
 
 from surfels.camera import Intrinsics
 
@@ -98,6 +99,10 @@ class MotionMaskConfig:
     # when smooth depth connects them to it: the part of a person in front of a background the
     # map saw only around them, which test 1 cannot flag (walking seed 1: 20-50 % of the person).
     grow_moving: bool = True
+    # Pixels of a joining segment that the stable map explains (at its surface: the floor a
+    # person stands on) join only within this many pixels of the region (at the fusion
+    # resolution); the unexplained rest of the segment joins wherever it is.
+    grow_explained_px: int = 8
     # A region that showed no motion for this many frames is released (it stopped moving).
     release_frames: int = 15
     # When last frame's mask was empty, first test a quarter of the pixels (every other row and
@@ -188,12 +193,23 @@ class MotionMasker:
         operations per coordinate.
         """
         R, t = T_ac[:3, :3].astype(np.float32), T_ac[:3, 3].astype(np.float32)
-        p = [z * ((R[k, 0] * rx + R[k, 2]) + R[k, 1] * ry) + t[k] for k in range(3)]
+        p = []
+        for k in range(3):  # in place: one full-size array per coordinate, the same arithmetic
+            c = (R[k, 0] * rx + R[k, 2]) + R[k, 1] * ry
+            c *= z
+            c += t[k]
+            p.append(c)
         za = p[2]
         behind = za <= 1e-3
-        inv = np.float32(1.0) / np.maximum(za, np.float32(1e-3))
-        u = np.float32(K.fx) * p[0] * inv + np.float32(K.cx)
-        v = np.float32(K.fy) * p[1] * inv + np.float32(K.cy)
+        inv = np.maximum(za, np.float32(1e-3))
+        np.divide(np.float32(1.0), inv, out=inv)
+        u, v = p[0], p[1]
+        u *= np.float32(K.fx)
+        u *= inv
+        u += np.float32(K.cx)
+        v *= np.float32(K.fy)
+        v *= inv
+        v += np.float32(K.cy)
         u[behind] = -10.0  # outside: the border value
         # nearest-pixel lookup, 0 outside the image
         return za, cv2.remap(depth_a, u, v, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
@@ -208,13 +224,13 @@ class MotionMasker:
         lies behind it all around, and moved only when no neighbour has its depth)."""
         r = self.config.evidence_px
         if r <= 0:
-            return np.dstack([depth, depth, depth])
+            return cv2.merge([depth, depth, depth])
         k = np.ones((2 * r + 1,) * 2, np.uint8)
         big = np.float32(1e9)
         lo = cv2.erode(np.where(depth > 0, depth, big), k)
         lo[lo >= big] = 0.0
         hi = cv2.dilate(depth, k)  # 0 (no depth) never wins a max
-        return np.dstack([depth, lo, hi])
+        return cv2.merge([depth, lo, hi])  # (cv2.merge: a third of np.dstack's time)
 
     def _segments(self, depth: np.ndarray, normal: np.ndarray | None, valid: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
         """Smooth segments of the live frame: (count, labels HxW int32 with 0 = border, areas);
@@ -380,9 +396,14 @@ class MotionMasker:
         b_area = np.bincount(fb, minlength=nb)
         b_moving = np.bincount(fb, weights=moving.ravel()[inb], minlength=nb)
         b_since = np.full(nb, _NEVER, np.float64)
-        np.minimum.at(b_since, fb, since_prev.ravel()[inb])
         b_streak = np.zeros(nb, np.float64)
-        np.maximum.at(b_streak, fb, streak_prev.ravel()[inb])
+        if fb.size:
+            # per-region min / max (scipy's labelled reductions: several times faster than
+            # np.minimum.at / np.maximum.at, the same values)
+            present = b_area > 0
+            labels_idx = np.flatnonzero(present)
+            b_since[present] = ndimage.minimum(since_prev.ravel()[inb], fb, labels_idx)
+            b_streak[present] = ndimage.maximum(streak_prev.ravel()[inb], fb, labels_idx)
         big = b_area >= min_px
         moved_now = big & (b_moving >= np.maximum(cfg.moving_fraction * b_area, 1.0))
         b_since = np.where(moved_now, 0.0, np.minimum(b_since + 1.0, _NEVER))
@@ -406,8 +427,17 @@ class MotionMasker:
             grow = (area >= min_px) & (s_dyn >= min_px / 2) & (
                 (s_front >= cfg.front_fraction * np.maximum(s_known, 1.0)) | (s_dyn >= cfg.front_fraction / 2 * area))
             grow[0] = False
-            mask |= grow[labels]
-            if cfg.grow_moving:
+            # Pixels the stable map explains (at its surface along their ray) join only near the
+            # region (grow_explained_px): a person whose feet join the floor's segment (no crease
+            # where they stand) covers a quarter of it, and the whole floor and the table on it
+            # joined (walking seeds 0 and 1, frames 126-128: 70 % of the view masked for a person
+            # on 21 %, and tracking lost), while a moving box's bottom rows, in front of the floor
+            # by less than the tolerance, lie next to its region.
+            g = cfg.grow_explained_px
+            near = cv2.dilate(mask.view(np.uint8), np.ones((2 * g + 1,) * 2, np.uint8)).view(bool) if g > 0 else mask
+            mask |= grow[labels] & (~explained | near)
+            seeds = valid & moving & ~explained
+            if cfg.grow_moving and (seeds & mask).any():  # else no segment of them can touch the mask
                 # Moving pixels that the stable map does not explain, joined to a region through
                 # smooth depth: a person's torso in front of a background the map saw only
                 # around them (no stable surface to be in front of, test 1) moves with their
@@ -416,7 +446,7 @@ class MotionMasker:
                 # (it lies behind what the older frame saw) but meets it across a depth step.
                 # (no crease test: what separates a person from the floor is that the floor
                 # does not move)
-                nm, lab_m, _ = self._segments(depth, None, valid & moving & ~explained)
+                nm, lab_m, _ = self._segments(depth, None, seeds)
                 touch = np.bincount(lab_m.ravel(), weights=mask.ravel(), minlength=nm) > 0
                 touch[0] = False
                 if touch.any():
