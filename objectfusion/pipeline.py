@@ -45,7 +45,7 @@ from objectfusion.labelling.surfel_ids import SurfelIds
 from objectfusion.semantic_stage.render_snapshot import LabelFollowUp, take_view
 from objectfusion.semantic_stage.worker import SemanticJob, SemanticResult, SemanticWorker
 from objectfusion.targets.boxes import Box
-from objectfusion.targets.listing import min_listed_surfels
+from objectfusion.targets.listing import is_listed, min_listed_surfels
 from objectfusion.targets.map_deformation import apply_map_deformation
 from objectfusion.targets.target_map import (GlobalTargetMap, box_from_state, box_state, load_target_map_state,
                                              target_map_state)
@@ -290,7 +290,9 @@ class ObjectFusionPipeline:
     def objects(self) -> list[dict]:
         """Per labelled object that is still a target: id, class (the mode of the target's fused
         class distribution), the distribution, score, seen rate, surfel count and 3D boxes (from
-        its surfels in the whole map). Surfels of removed targets are not objects."""
+        its surfels in the whole map). Surfels of removed targets are not objects, nor targets
+        with too few surfels (``min_object_surfels``) or seen in too few of their views
+        (``list_min_seen_rate``)."""
         if self.scheduler is None:
             return []
         surfel_map = self.slam.map
@@ -301,7 +303,8 @@ class ObjectFusionPipeline:
         out = []
         for g in geos:
             t = targets.get(int(g.target_id))
-            if t is None or g.n_surfels < self._min_listed_surfels(t):
+            if t is None or not is_listed(g.n_surfels, self._min_listed_surfels(t), t.seen_rate,
+                                          self.config.targets.list_min_seen_rate):
                 continue
             cid = t.class_id if t.class_id >= 0 else g.class_id
             out.append({

@@ -247,3 +247,30 @@ def test_targets_rarely_confirmed_together_still_merge():
         m.set_geometry(1, *back, 300)
         m.set_geometry(2, *seat, 530)
         assert m.merge_overlapping() == want
+
+
+def test_objects_list_only_targets_seen_in_most_of_their_views():
+    """Two targets whose surfels the render shows in all 8 views: one boxed in every view (seen
+    rate 1), one -- a duplicate piece boxed now and then -- in views 0, 4 (2/8 = 0.25). Both stay
+    in the map (0.25 >= remove_seen_rate 0.1) and the second is reported in its own frames
+    (>= min_seen_rate 0.25), but only the first is an object of objects.json (list_min_seen_rate
+    0.4); with the rule off (0) both are."""
+    from objectfusion.targets.listing import is_listed
+
+    cfg = TargetMapConfig(min_confirmations=0)
+    m = GlobalTargetMap(cfg)
+    depth = card_scene(INTR, T)
+    a, b = (100, 100, 60, 60), (400, 300, 60, 60)
+    visible = {1: 0.9, 2: 0.9}
+    for k in range(8):
+        boxes = [det(a, 0.6)] + ([det(b, 0.5)] if k % 4 == 0 else [])
+        m.update(boxes, depth, T, INTR, k, rendered_fraction=visible if k else None)
+        if k == 0:
+            m.set_geometry(1, [-0.5, -0.4, 1.5], [0.2, 0.2, 0.1], 300)
+            m.set_geometry(2, [0.4, 0.3, 1.5], [0.2, 0.2, 0.1], 300)
+    t1, t2 = m.target(1), m.target(2)
+    assert (t1.n_views, t2.n_views) == (8, 8)
+    assert t1.seen_rate == pytest.approx(1.0) and t2.seen_rate == pytest.approx(2 / 8)
+    assert [is_listed(300, 20, t.seen_rate, cfg.list_min_seen_rate) for t in (t1, t2)] == [True, False]
+    assert [is_listed(300, 20, t.seen_rate, 0.0) for t in (t1, t2)] == [True, True]
+    assert not is_listed(19, 20, 1.0, cfg.list_min_seen_rate)  # too few surfels, however often seen

@@ -189,3 +189,12 @@ class TargetMapConfig:
     min_object_fill: float = 0.25
     # The fewest surfels any listed target has, however small its box. Count.
     min_object_surfels_floor: int = 5
+    # objects.json lists a target only when its seen rate (``seen_rate``: the share of the views
+    # in which it should have been visible -- rendered from the map -- where a CNN box confirmed
+    # it) is at least this: the fused boxes of a frame need ``min_seen_rate``, an object of the
+    # final map must have been confirmed consistently. Duplicates (a piece of a chair or desk
+    # labelled by a box that slid) and false objects are confirmed by a minority of their views.
+    # TUM sample: the true desk objects 0.48-0.94, the false far cup 0.28, a second chair 0.35,
+    # a second desk 0.25, a false book 0.21 (objectfusion/targets/listing.py). Unitless, [0, 1];
+    # 0 lists every target.
+    list_min_seen_rate: float = 0.4
