@@ -783,7 +783,7 @@ detection:
     # random false-positive box side length range, as a fraction of the image's shorter side
     fp_max_size: 0.4
 
-# TargetMapConfig(iou_threshold: 'float' = 0.5, centre_match_min_iou: 'float' = 0.2, centre_match_max_px: 'float' = 48.0, contain_match_min: 'float' = 2.0, contain_match_min_iou: 'float' = 0.25, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 2, max_unconfirmed_frames: 'int' = 2, class_max_size_m: 'list[str]' = <factory>, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8, association: "Literal['exact', 'confusion_sets', 'any']" = 'confusion_sets', confusion_sets: 'list[list[str]]' = <factory>, class_fusion: "Literal['histogram', 'bayes']" = 'histogram', confirmation: "Literal['score', 'visibility']" = 'visibility', seen_window: 'int' = 50, min_seen_rate: 'float' = 0.25, remove_seen_rate: 'float' = 0.1, min_views_to_remove: 'int' = 6, min_rendered_fraction: 'float' = 0.2, merge_min_iou: 'float' = 0.4, fragment_min_contained: 'float' = 0.8, fragment_max_surfel_ratio: 'float' = 0.2, piece_max_growth: 'float' = -1.0, merge_exclusive: 'bool' = True, exclusive_max_together: 'float' = 0.5, exclusive_min_contained: 'float' = 0.1, geometry_component_voxel: 'float' = 0.05, geometry_component_in_association: 'bool' = True, min_object_surfels: 'int' = 20, min_object_fill: 'float' = 0.25, min_object_surfels_floor: 'int' = 5, list_min_seen_rate: 'float' = 0.4)
+# TargetMapConfig(iou_threshold: 'float' = 0.5, centre_match_min_iou: 'float' = 0.2, centre_match_max_px: 'float' = 48.0, contain_match_min: 'float' = 2.0, contain_match_min_iou: 'float' = 0.25, theta_conf: 'float' = 1.06, theta_pun: 'float' = 0.94, removal_threshold: 'float' = 0.3, output_score_threshold: 'float' = 0.5, min_confirmations: 'int' = 2, max_unconfirmed_frames: 'int' = 2, class_max_size_m: 'list[str]' = <factory>, depth_patch_radius_px: 'int' = 3, max_depth_patch_radius_px: 'int' = 16, min_visible_fraction: 'float' = 0.3, border_margin_px: 'float' = 2.0, min_depth_m: 'float' = 0.1, occlusion_margin_m: 'float' = 0.15, free_space_margin_m: 'float' = 0.3, center_max_weight: 'int' = 8, association: "Literal['exact', 'confusion_sets', 'any']" = 'confusion_sets', confusion_sets: 'list[list[str]]' = <factory>, class_fusion: "Literal['histogram', 'bayes']" = 'histogram', confirmation: "Literal['score', 'visibility']" = 'visibility', seen_window: 'int' = 50, min_seen_rate: 'float' = 0.25, remove_seen_rate: 'float' = 0.1, min_views_to_remove: 'int' = 6, min_rendered_fraction: 'float' = 0.2, merge_min_iou: 'float' = 0.4, fragment_min_contained: 'float' = 0.8, fragment_max_surfel_ratio: 'float' = 0.2, piece_max_growth: 'float' = -1.0, merge_exclusive: 'bool' = True, exclusive_max_together: 'float' = 0.5, exclusive_min_contained: 'float' = 0.1, geometry_component_voxel: 'float' = 0.05, geometry_component_in_association: 'bool' = True, min_object_surfels: 'int' = 20, min_object_fill: 'float' = 0.25, min_object_surfels_floor: 'int' = 5, surfel_match_min_share: 'float' = 0.6, surfel_match_min_fill: 'float' = 0.15, surfel_match_min_iou: 'float' = 0.25, list_min_seen_rate: 'float' = 0.4)
 targets:
   # IoU (eq. 7) a same-label pair must exceed to be rewarded in MIX. The paper gives none; chosen
   # by the sweep in bench/bench_targets.py on the four synthetic presets.
@@ -963,6 +963,21 @@ targets:
   min_object_fill: 0.25
   # The fewest surfels any listed target has, however small its box. Count.
   min_object_surfels_floor: 5
+  # A CNN box that matched no target's projected box (IoU, centres) confirms the target whose
+  # labelled surfels make up at least this share of the pixels inside the box that show targets of
+  # compatible classes, in the render of the map at the frame's pose (and
+  # ``surfel_match_min_fill`` of all its pixels), when its class is compatible and no other box
+  # confirmed it in the frame: a target whose surfels cover only part of its object (a plant half
+  # hidden by a table) projects a box too small to match, and each detection started a new target
+  # (objectfusion/targets/surfel_match.py). Unitless, (0, 1]; > 1 disables (projection and IoU
+  # only, the paper).
+  surfel_match_min_share: 0.6
+  # ... and the target's pixels fill at least this fraction of the box's pixels. Unitless, [0, 1].
+  surfel_match_min_fill: 0.15
+  # ... and the detection and the target's projected box have at least this IoU: the detection is
+  # at the target's place (a second monitor seen partly over the first one's surfels is not taken
+  # for it). Unitless, [0, 1).
+  surfel_match_min_iou: 0.25
   # objects.json lists a target only when its seen rate (``seen_rate``: the share of the views in
   # which it should have been visible -- rendered from the map -- where a CNN box confirmed it) is
   # at least this: the fused boxes of a frame need ``min_seen_rate``, an object of the final map

@@ -37,7 +37,7 @@ from objectfusion.dynamic.labelling_view import hide_dynamic_pixels, over_moving
 from objectfusion.image_scale import scale_boxes, upsample_nearest
 from objectfusion.labelling.labeller import SemanticLabeller, map_target_geometries
 from objectfusion.labelling.map_channels import ensure_label_channels, label_state, surfel_positions
-from objectfusion.labelling.visibility import relabel_instances, rendered_target_fractions
+from objectfusion.labelling.visibility import relabel_instances, rendered_instance_image, rendered_target_fractions
 from objectfusion.labelling.segmentation import segment_render
 from objectfusion.semantic_stage.frame_selection import FrameSelector
 from objectfusion.thread_priority import priority_lowering
@@ -169,7 +169,7 @@ class ObjectFusionPipeline:
                                          self.surfel_ids)
             job = SemanticJob(frame.index, float(frame.timestamp), int(frame.extras.get("source_index", frame.index)),
                               frame.color, frame.depth, result.pose.copy(), self._visible_fractions(index_rows),
-                              view=view,
+                              rendered_instances=self._rendered_instances(index_rows), view=view,
                               dynamic_mask=None if self.slam.dynamic_mask is None else self.slam.dynamic_mask.copy())
             if self.worker.submit(job):
                 self.selector.accept(frame.index, result.pose)
@@ -194,6 +194,13 @@ class ObjectFusionPipeline:
         targets the frame should show (the visibility confirmation). Taken on the loop's thread
         when the job is submitted, since the worker must not read the map while the loop changes it."""
         return rendered_target_fractions(label_state(self.slam.map), index_rows, self.config.segmentation.min_probability)
+
+    def _rendered_instances(self, index_rows) -> np.ndarray | None:
+        """HxW target ids the render at the job's pose shows (``index_rows``, rows of the map now),
+        for the association through surfels (None when ``targets.surfel_match_min_share`` > 1)."""
+        if self.config.targets.surfel_match_min_share > 1:
+            return None
+        return rendered_instance_image(label_state(self.slam.map), index_rows, self.config.segmentation.min_probability)
 
     def _observe(self, job: SemanticJob, fused: list[Box]) -> LabelFollowUp:
         """On the worker, after the target-map update: the moving targets' paths, and the label

@@ -10,6 +10,7 @@ import torch
 from objectfusion.labelling.label_fusion import LabelState
 from objectfusion.labelling.visibility import relabel_instances, rendered_target_fractions
 from objectfusion.targets import GlobalTargetMap, TargetMapConfig
+from objectfusion.targets.boxes import Box
 from test_targets_map import det
 from test_targets_prediction import INTR, card_scene
 
@@ -274,3 +275,48 @@ def test_objects_list_only_targets_seen_in_most_of_their_views():
     assert [is_listed(300, 20, t.seen_rate, cfg.list_min_seen_rate) for t in (t1, t2)] == [True, False]
     assert [is_listed(300, 20, t.seen_rate, 0.0) for t in (t1, t2)] == [True, True]
     assert not is_listed(19, 20, 1.0, cfg.list_min_seen_rate)  # too few surfels, however often seen
+
+
+def test_unmatched_box_confirms_the_target_whose_surfels_it_shows():
+    """A plant target whose labelled surfels are its upper half (rendered ids in rows 100-160 of a
+    320x240 render, x 200-240): its projected box (x 400-480, y 200-320 at 640x480) has IoU 0.5
+    with the detection of the whole plant (y 200-440), no MIX match. The render shows the target
+    in 60 / 120 of the box's rows and nothing else labelled: the detection confirms target 1
+    instead of starting a new one, with the detection's geometry. A detection of an incompatible
+    class, or whose box shows another target of a compatible class as much, starts a new target."""
+    from objectfusion.targets.surfel_match import surfel_matches
+
+    m = GlobalTargetMap(TargetMapConfig(min_confirmations=0))
+    depth = card_scene(INTR, T)
+    m.update([det((400, 200, 80, 120), 0.7, "potted plant", 58)], depth, T, INTR, 0)
+    inst = np.zeros((240, 320), dtype=np.int64)
+    inst[100:160, 200:240] = 1
+    out = m.update([det((400, 200, 80, 240), 0.7, "potted plant", 58)], depth, T, INTR, 1, rendered_instances=inst)
+    assert [b.target_id for b in out] == [1] and len(m) == 1 and m.totals.surfel_matches == 1
+    assert (out[0].x_left, out[0].y_top, out[0].width, out[0].height) == (400, 200, 80, 240)
+    assert m.target(1).n_confirmations == 1
+    # without the render: a second target (the paper's association)
+    m2 = GlobalTargetMap(TargetMapConfig(min_confirmations=0))
+    m2.update([det((400, 200, 80, 120), 0.7, "potted plant", 58)], depth, T, INTR, 0)
+    m2.update([det((400, 200, 80, 240), 0.7, "potted plant", 58)], depth, T, INTR, 1)
+    assert len(m2) == 2
+    # the rule alone: share and fill, compatibility, one detection per target
+    plant = [Box(400, 200, 80, 240, 0.7, "potted plant", 58, -1, observed=True)]
+    tgt = [Box(400, 200, 80, 120, 0.6, "potted plant", 58, 1)]
+    compat = m.groups.matrix
+    assert surfel_matches(plant, tgt, inst, 0.5, 0.5, compat, 0.6, 0.15) == [(0, 0)]
+    cup = [Box(400, 200, 80, 240, 0.7, "cup", 41, -1, observed=True)]
+    assert surfel_matches(cup, tgt, inst, 0.5, 0.5, compat, 0.6, 0.15) == []
+    other = inst.copy()
+    other[160:220, 200:240] = 2  # a second target fills the lower half of the box
+    # ... a second plant: target 1 is half the plant pixels (< 0.6), no match
+    assert surfel_matches(plant, tgt, other, 0.5, 0.5, compat, 0.6, 0.15, labels={2: "potted plant"}) == []
+    # ... the table in front of the plant: other classes do not count, the plant's pixels are all
+    assert surfel_matches(plant, tgt, other, 0.5, 0.5, compat, 0.6, 0.15, labels={2: "dining table"}) == [(0, 0)]
+    # a detection far from the target's projected box (IoU < 0.25) is not taken for it
+    moved = [Box(400, 200, 200, 240, 0.7, "potted plant", 58, -1, observed=True)]
+    assert surfel_matches(moved, tgt, inst, 0.5, 0.5, compat, 0.6, 0.15, min_iou=0.25) == []
+    assert surfel_matches(plant, tgt, inst, 0.5, 0.5, compat, 0.6, 0.6) == []  # fill 0.25 < 0.6
+    two = plant + [Box(402, 202, 78, 230, 0.6, "potted plant", 58, -1, observed=True)]
+    # one detection per target: the one it fills most (the smaller box, 2400 / 8970 > 2400 / 9600)
+    assert surfel_matches(two, tgt, inst, 0.5, 0.5, compat, 0.6, 0.15) == [(1, 0)]

@@ -47,6 +47,16 @@ def rendered_target_fractions(state: LabelState, index, min_probability: float =
     return {int(t): float(seen[t] / total[t]) for t in ids}
 
 
+def rendered_instance_image(state: LabelState, index, min_probability: float = 0.5) -> np.ndarray:
+    """HxW int64: the target id of the labelled surfel each pixel of the render shows (0 where it
+    shows none, an unlabelled surfel or background). index: HxW surfel rows of the render (torch or
+    numpy, -1 = none). One gather."""
+    inst = labelled_instances(state, min_probability)
+    idx = _np(index)
+    ok = (idx >= 0) & (idx < len(inst))
+    return np.where(ok, inst[np.where(ok, idx, 0)], 0) if len(inst) else np.zeros(idx.shape, dtype=np.int64)
+
+
 def relabel_instances(state: LabelState, mapping: Mapping[int, int]) -> None:
     """Give the surfels of each target id ``old`` the id ``mapping[old]`` (in place, one lookup)."""
     if not mapping:

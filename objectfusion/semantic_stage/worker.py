@@ -51,6 +51,9 @@ class SemanticJob:
     # Per target id, the fraction of its surfels front-most in the map rendered at ``pose`` (taken
     # on the loop's thread at submission: the visibility confirmation of the target map).
     rendered_fraction: Optional[dict] = None
+    # HxW int target id of the labelled surfel each pixel of that render shows (0 none; the map's
+    # resolution; taken with rendered_fraction): association through the surfels a box shows.
+    rendered_instances: Optional[np.ndarray] = None
     # What ``follow_up`` needs of the map at ``pose`` (the pipeline's render snapshot), or None.
     view: Any = None
     # HxW bool at the map's (fusion) resolution: the frame's pixels showing moving objects (the
@@ -106,7 +109,8 @@ class SemanticWorker:
         (batch,) = self.scheduler.poll()
         t0 = time.perf_counter()
         fused = self.targets.update(batch.detections, job.depth, job.pose, self.intrinsics, job.index,
-                                    rendered_fraction=job.rendered_fraction)
+                                    rendered_fraction=job.rendered_fraction,
+                                    rendered_instances=job.rendered_instances)
         t1 = time.perf_counter()
         extra = self.follow_up(job, fused) if self.follow_up is not None else None
         return SemanticResult(job, list(batch.detections), fused, batch.ms, (t1 - t0) * 1e3, extra,

@@ -189,6 +189,20 @@ class TargetMapConfig:
     min_object_fill: float = 0.25
     # The fewest surfels any listed target has, however small its box. Count.
     min_object_surfels_floor: int = 5
+    # A CNN box that matched no target's projected box (IoU, centres) confirms the target whose
+    # labelled surfels make up at least this share of the pixels inside the box that show targets
+    # of compatible classes, in the render of the map at the frame's pose (and ``surfel_match_min_fill`` of all its pixels), when
+    # its class is compatible and no other box confirmed it in the frame: a target whose surfels
+    # cover only part of its object (a plant half hidden by a table) projects a box too small to
+    # match, and each detection started a new target (objectfusion/targets/surfel_match.py).
+    # Unitless, (0, 1]; > 1 disables (projection and IoU only, the paper).
+    surfel_match_min_share: float = 0.6
+    # ... and the target's pixels fill at least this fraction of the box's pixels. Unitless, [0, 1].
+    surfel_match_min_fill: float = 0.15
+    # ... and the detection and the target's projected box have at least this IoU: the detection
+    # is at the target's place (a second monitor seen partly over the first one's surfels is not
+    # taken for it). Unitless, [0, 1).
+    surfel_match_min_iou: float = 0.25
     # objects.json lists a target only when its seen rate (``seen_rate``: the share of the views
     # in which it should have been visible -- rendered from the map -- where a CNN box confirmed
     # it) is at least this: the fused boxes of a frame need ``min_seen_rate``, an object of the

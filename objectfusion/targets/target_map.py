@@ -71,9 +71,10 @@ from objectfusion.targets.classes import (
     update_class_evidence,
 )
 from objectfusion.targets.config import TargetMapConfig
-from objectfusion.targets.mix import mix, punish
+from objectfusion.targets.mix import mix, punish, reward
 from objectfusion.targets.pieces import overlapping_pieces
 from objectfusion.targets.size_prior import implausible_boxes, parse_class_sizes
+from objectfusion.targets.surfel_match import surfel_matches
 from objectfusion.targets.prediction import (
     BoxAnchors,
     anchor_boxes,
@@ -185,6 +186,7 @@ class TargetMapTotals:
     merged: int = 0
     reports: int = 0
     implausible: int = 0  # CNN boxes dropped: larger in metres than their class can be
+    surfel_matches: int = 0  # CNN boxes associated through the rendered surfels (surfel_match.py)
     # (frame index, target id, what): "created", "removed: score", "removed: seen rate",
     # "removed: unanchored", "merged into N"
     events: list = field(default_factory=list)
@@ -251,13 +253,17 @@ class GlobalTargetMap:
         intrinsics: Intrinsics,
         frame_index: int,
         rendered_fraction: Mapping[int, float] | None = None,
+        rendered_instances: np.ndarray | None = None,
     ) -> list[Box]:
         """Algorithm 1 for one processed frame.
 
         detections: the CNN boxes of this frame (pixels). depth: HxW float metres (0 = none) of the
         same frame. T_wc: its 4x4 camera-to-world pose. rendered_fraction: optional {target id:
         fraction of its labelled surfels that the render of the map at T_wc shows}: the rendered
-        visibility that "visibility" confirmation uses for targets with surfels. Returns the fused detections of this frame:
+        visibility that "visibility" confirmation uses for targets with surfels. rendered_instances:
+        optional HxW int target id of the front-most labelled surfel per pixel of that render (0 =
+        none, the map's resolution), for the association of unmatched CNN boxes through the
+        surfels they show (``surfel_match_*``). Returns the fused detections of this frame:
         in-view global targets (boxes clipped to the image, with ``target_id``) that pass the output
         rule (see module docstring), ordered by target id.
         """
@@ -287,6 +293,7 @@ class GlobalTargetMap:
             local = mix(boxes, local, th, conf, 1.0, pun, rm, compat, cm, cpx, *ct)  # (2) CNN boxes judged after (4)
             glob = mix(tmp, local, th, conf, 1.0, 1.0, rm, compat, cm, cpx, *ct)  # (3) theta = 1: keep targets out of view
             glob = mix(slam, glob, th, conf, pun, 1.0, rm, compat, cm, cpx, *ct)  # (4)
+            glob = self._match_by_surfels(glob, rendered_instances, T_wc, intrinsics)
             # deferred punishment of CNN boxes that found no target in (2) or (4): new targets
             glob = [punish(b, pun) if b.target_id < 0 else b for b in glob]
             glob = [b for b in glob if b.score >= rm]
@@ -311,6 +318,37 @@ class GlobalTargetMap:
             n_removed=n_before + n_new - len(self._targets),
         )
         return out
+
+    def _match_by_surfels(self, glob: list[Box], instances: np.ndarray | None, T_wc: np.ndarray,
+                          intr: Intrinsics) -> list[Box]:
+        """CNN boxes that MIX left unmatched confirm the target whose labelled surfels the render
+        shows inside them (``surfel_match.py``), when no other box confirmed it this frame. The pair
+        keeps the CNN box's geometry: the target's projected box failed the overlap test, it is the
+        part of the object its surfels cover. The overlap test uses each target's projection even
+        when step (1) judged it hidden (a plant half behind a table: its centre pixel shows the
+        table), since the render shows its surfels in the box."""
+        cfg = self.config
+        if instances is None or cfg.surfel_match_min_share > 1:
+            return glob
+        new = [k for k, b in enumerate(glob) if b.target_id < 0 and b.observed]
+        free = [k for k, b in enumerate(glob) if b.target_id in self._targets and not b.observed]
+        if not new or not free:
+            return glob
+        inst = np.asarray(instances)
+        tb = [glob[k] for k in free]
+        xywh, _, _, ok = self._project_targets([self._targets[b.target_id] for b in tb], T_wc, intr)
+        tb = [b.with_(x_left=p[0], y_top=p[1], width=p[2], height=p[3]) if o else b for b, p, o in zip(tb, xywh, ok)]
+        pairs = surfel_matches([glob[k] for k in new], tb, inst, inst.shape[1] / intr.width,
+                               inst.shape[0] / intr.height, self.groups.matrix, cfg.surfel_match_min_share,
+                               cfg.surfel_match_min_fill, cfg.surfel_match_min_iou,
+                               labels={t.id: t.class_name for t in self._targets.values()})
+        out, gone = list(glob), set()
+        for i, j in pairs:
+            d, t = glob[new[i]], glob[free[j]]
+            out[new[i]] = reward(d, t, cfg.theta_conf).with_(x_left=d.x_left, y_top=d.y_top, width=d.width, height=d.height)
+            gone.add(free[j])
+            self.totals.surfel_matches += 1
+        return [b for k, b in enumerate(out) if k not in gone]
 
     def _plausible(self, boxes: list[Box], depth: np.ndarray, intr: Intrinsics, frame_index: int) -> list[Box]:
         """The CNN boxes whose metric size their class can have (``class_max_size_m``, see
