@@ -37,7 +37,7 @@ from objectfusion.dynamic.labelling_view import hide_dynamic_pixels, over_moving
 from objectfusion.image_scale import scale_boxes, upsample_nearest
 from objectfusion.labelling.labeller import SemanticLabeller, map_target_geometries
 from objectfusion.labelling.map_channels import ensure_label_channels, label_state, surfel_positions
-from objectfusion.labelling.visibility import relabel_instances, rendered_target_fractions
+from objectfusion.labelling.visibility import relabel_instances, rendered_instance_image, rendered_target_fractions
 from objectfusion.labelling.segmentation import segment_render
 from objectfusion.semantic_stage.frame_selection import FrameSelector
 from objectfusion.thread_priority import priority_lowering
@@ -45,7 +45,7 @@ from objectfusion.labelling.surfel_ids import SurfelIds
 from objectfusion.semantic_stage.render_snapshot import LabelFollowUp, take_view
 from objectfusion.semantic_stage.worker import SemanticJob, SemanticResult, SemanticWorker
 from objectfusion.targets.boxes import Box
-from objectfusion.targets.listing import min_listed_surfels
+from objectfusion.targets.listing import is_listed, min_listed_surfels
 from objectfusion.targets.map_deformation import apply_map_deformation
 from objectfusion.targets.target_map import (GlobalTargetMap, box_from_state, box_state, load_target_map_state,
                                              target_map_state)
@@ -169,7 +169,7 @@ class ObjectFusionPipeline:
                                          self.surfel_ids)
             job = SemanticJob(frame.index, float(frame.timestamp), int(frame.extras.get("source_index", frame.index)),
                               frame.color, frame.depth, result.pose.copy(), self._visible_fractions(index_rows),
-                              view=view,
+                              rendered_instances=self._rendered_instances(index_rows), view=view,
                               dynamic_mask=None if self.slam.dynamic_mask is None else self.slam.dynamic_mask.copy())
             if self.worker.submit(job):
                 self.selector.accept(frame.index, result.pose)
@@ -194,6 +194,13 @@ class ObjectFusionPipeline:
         targets the frame should show (the visibility confirmation). Taken on the loop's thread
         when the job is submitted, since the worker must not read the map while the loop changes it."""
         return rendered_target_fractions(label_state(self.slam.map), index_rows, self.config.segmentation.min_probability)
+
+    def _rendered_instances(self, index_rows) -> np.ndarray | None:
+        """HxW target ids the render at the job's pose shows (``index_rows``, rows of the map now),
+        for the association through surfels (None when ``targets.surfel_match_min_share`` > 1)."""
+        if self.config.targets.surfel_match_min_share > 1:
+            return None
+        return rendered_instance_image(label_state(self.slam.map), index_rows, self.config.segmentation.min_probability)
 
     def _observe(self, job: SemanticJob, fused: list[Box]) -> LabelFollowUp:
         """On the worker, after the target-map update: the moving targets' paths, and the label
@@ -290,7 +297,9 @@ class ObjectFusionPipeline:
     def objects(self) -> list[dict]:
         """Per labelled object that is still a target: id, class (the mode of the target's fused
         class distribution), the distribution, score, seen rate, surfel count and 3D boxes (from
-        its surfels in the whole map). Surfels of removed targets are not objects."""
+        its surfels in the whole map). Surfels of removed targets are not objects, nor targets
+        with too few surfels (``min_object_surfels``) or seen in too few of their views
+        (``list_min_seen_rate``)."""
         if self.scheduler is None:
             return []
         surfel_map = self.slam.map
@@ -301,7 +310,8 @@ class ObjectFusionPipeline:
         out = []
         for g in geos:
             t = targets.get(int(g.target_id))
-            if t is None or g.n_surfels < self._min_listed_surfels(t):
+            if t is None or not is_listed(g.n_surfels, self._min_listed_surfels(t), t.seen_rate,
+                                          self.config.targets.list_min_seen_rate):
                 continue
             cid = t.class_id if t.class_id >= 0 else g.class_id
             out.append({
