@@ -13,13 +13,21 @@ repeated in interleaved rounds so that a load change on the shared machine hits 
 - ``run_default`` / ``run_default_sync``: ``run`` with the default detector (NanoDet), with the
   configured default scheduling and with ``detection.asynchronous=false``.
 
+A method may carry its own OpenMP environment, ``METHOD@KEY=VALUE[@KEY=VALUE...]`` (e.g.
+``engine@GOMP_SPINCOUNT=1000``, ``run_none@OMP_WAIT_POLICY=ACTIVE``): its child process starts
+without the ``GOMP_SPINCOUNT`` / ``OMP_WAIT_POLICY`` of this process and with the given variables
+(``OMP_NUM_THREADS`` there also sets the torch threads of ``engine`` / ``open3d``, instead of ``--threads``)
+(libgomp reads them when torch loads, so only a fresh process can compare wait policies in one
+run; give at least one of the two, else the module's default applies). Ratios are computed
+between the plain method names.
+
 Prints per round the frames/s and the ratios of the issue's targets (run_none / engine,
 run_default / run_none, engine / open3d, run_default / open3d), then the median and the min-max
 spread of each ratio over the rounds, and for each run the per-stage milliseconds of its
 ``summary.json``. Extra ``--set`` overrides go to every run method.
 
     .venv/bin/python bench/bench_run.py [--data DIR] [--frames N] [--rounds 2]
-        [--methods engine,run_none,cli_none,run_default,run_default_sync,open3d] [--threads 2]
+        [--methods engine,run_none,cli_none,run_default,run_default_sync,open3d,engine@GOMP_SPINCOUNT=1000] [--threads 2]
         [--set key=value ...] [--json OUT]
 """
 
@@ -135,12 +143,29 @@ def _cli(args) -> dict:
             "wall_s": wall}
 
 
-def _child(method: str, args, queue) -> None:
+_OMP_VARS = ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY")
+
+
+def _method_env(spec: str) -> tuple[str, dict[str, str] | None]:
+    """(method, environment of its child or None = this process's) of ``METHOD[@KEY=VALUE...]``."""
+    name, *pairs = spec.split("@")
+    if not pairs:
+        return name, None
+    env = {k: v for k, v in os.environ.items() if k not in _OMP_VARS}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"bench_run: method {spec!r}: expected METHOD@KEY=VALUE")
+        env[key] = value
+    return name, env
+
+
+def _child(method: str, args, queue, threads: int) -> None:
     try:
         import torch
 
         if method in ("engine", "open3d"):
-            torch.set_num_threads(args.threads)  # as bench_slam.py; run methods set theirs from config
+            torch.set_num_threads(threads)  # as bench_slam.py; run methods set theirs from config
         if method == "engine":
             row = _engine(args)
         elif method == "open3d":
@@ -155,7 +180,7 @@ def _child(method: str, args, queue) -> None:
             row = _cli(args)
         else:
             raise ValueError(f"unknown method {method!r}")
-        queue.put({"method": method, **row})
+        queue.put({"method": method, "omp": {k: os.environ.get(k) for k in _OMP_VARS}, **row})
     except BaseException as e:  # reported as a row, so one broken method does not hide the others
         queue.put({"method": method, "error": f"{type(e).__name__}: {e}"})
 
@@ -180,10 +205,24 @@ def main() -> None:
         rows = {}
         for method in methods:
             q = ctx.Queue()
-            p = ctx.Process(target=_child, args=(method, args, q))
-            p.start()
+            name, env = _method_env(method)
+            # OMP_NUM_THREADS in a method's own environment sets the engine's / Open3D's torch threads
+            threads = int(env["OMP_NUM_THREADS"]) if env and "OMP_NUM_THREADS" in env and method != name else args.threads
+            p = ctx.Process(target=_child, args=(name, args, q, threads))
+            # The spawned child inherits the environment at start and loads torch (so libgomp
+            # reads it) while it imports this module, before _child runs.
+            saved = dict(os.environ)
+            if env is not None:
+                os.environ.clear()
+                os.environ.update(env)
+            try:
+                p.start()
+            finally:
+                os.environ.clear()
+                os.environ.update(saved)
             row = q.get()
             p.join()
+            row["method"] = method
             rows[method] = row
             print(f"round {r + 1} {json.dumps(row)}", flush=True)
         rounds.append(rows)
