@@ -32,7 +32,16 @@ PASSIVE were within the noise (2.74 vs 1.96 frames/s, 13.3 vs 11.5 s CPU). So on
 anything beyond ~100 spins is harmful; 100 is the longest tried that costs nothing there. On a
 quiet machine of your own, ``OMP_WAIT_POLICY=ACTIVE`` is faster for ``--detector none`` (README).
 Re-measure with ``GOMP_SPINCOUNT=N .venv/bin/python bench/bench_run.py`` (the variable reaches every
-method)."""
+method), or in one run with ``--methods engine,engine@GOMP_SPINCOUNT=1000,...``. Such a run (100
+TUM frames, two rounds, load average 20-25): 100 spins 2.53 / 1.07 frames/s, 1000 spins 2.17 /
+1.03, 10,000 spins 0.63 / 0.42, one torch thread 2.11 / 1.72, Open3D (TBB, which this variable does
+not reach) 0.88 / 0.48; ``OMP_WAIT_POLICY=ACTIVE`` 0.09 frames/s (5 frames, load average 16).
+
+Longer spinning is what made the engine 2.1-2.35x Open3D in the third session: that benchmark
+imported torch before surfels, so it ran under libgomp's default spinning (300,000 spins). The
+engine's own work has grown little since: ``bench/bench_slam_stages.py --cpu`` (one thread, thread
+CPU time) gives 163-164 ms per frame at that commit (18b4aed) and 171-175 ms now, both measured
+under load."""
 
 
 def bound_openmp_spinning(environ=os.environ) -> None:
