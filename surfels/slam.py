@@ -368,9 +368,9 @@ class SurfelSLAM:
                 follow = self._closer.follow_map if self._closer is not None and self._closer.pending else None
                 stats["removed"] = clean_map(self.map, now, cfg.map, cfg.fusion, meas, fstats["index"], pose, extra,
                                              on_remap=None if follow is None else (lambda remap: follow(self.map, remap)))
+                stats["ms_clean"] = (time.perf_counter() - t) * 1e3
             if self._closer is not None and self._closer.pending:
                 self._closer.follow_map(self.map)  # rows fusion appended after the closure
-                stats["ms_clean"] = (time.perf_counter() - t) * 1e3
             if self.keyframes is not None:
                 t = time.perf_counter()
                 code = self.keyframes.encode(frame.color, frame.depth)
