@@ -37,7 +37,8 @@ from objectfusion.dynamic.labelling_view import hide_dynamic_pixels, over_moving
 from objectfusion.image_scale import scale_boxes, upsample_nearest
 from objectfusion.labelling.labeller import SemanticLabeller, map_target_geometries
 from objectfusion.labelling.map_channels import ensure_label_channels, label_state, surfel_positions
-from objectfusion.labelling.visibility import relabel_instances, rendered_instance_image, rendered_target_fractions
+from objectfusion.labelling.visibility import (labelled_instances, relabel_instances, rendered_instance_image,
+                                               rendered_target_fractions)
 from objectfusion.labelling.segmentation import segment_render
 from objectfusion.semantic_stage.frame_selection import FrameSelector
 from objectfusion.thread_priority import priority_lowering
@@ -167,9 +168,10 @@ class ObjectFusionPipeline:
             t1 = time.perf_counter()
             view, index_rows = take_view(self.slam, result.pose, any(s != "global" for s in self.strategies),
                                          self.surfel_ids)
+            fractions, instances = self._rendered_targets(index_rows)
             job = SemanticJob(frame.index, float(frame.timestamp), int(frame.extras.get("source_index", frame.index)),
-                              frame.color, frame.depth, result.pose.copy(), self._visible_fractions(index_rows),
-                              rendered_instances=self._rendered_instances(index_rows), view=view,
+                              frame.color, frame.depth, result.pose.copy(), fractions,
+                              rendered_instances=instances, view=view,
                               dynamic_mask=None if self.slam.dynamic_mask is None else self.slam.dynamic_mask.copy())
             if self.worker.submit(job):
                 self.selector.accept(frame.index, result.pose)
@@ -188,19 +190,21 @@ class ObjectFusionPipeline:
 
     # ------------------------------------------------------------------------------------------
 
-    def _visible_fractions(self, index_rows) -> dict:
-        """Per target, the fraction of its labelled surfels that are front-most in the render of
-        the map at the job's pose (``index_rows``: its index map, rows of the map now): which
-        targets the frame should show (the visibility confirmation). Taken on the loop's thread
-        when the job is submitted, since the worker must not read the map while the loop changes it."""
-        return rendered_target_fractions(label_state(self.slam.map), index_rows, self.config.segmentation.min_probability)
-
-    def _rendered_instances(self, index_rows) -> np.ndarray | None:
-        """HxW target ids the render at the job's pose shows (``index_rows``, rows of the map now),
-        for the association through surfels (None when ``targets.surfel_match_min_share`` > 1)."""
+    def _rendered_targets(self, index_rows) -> tuple[dict, np.ndarray | None]:
+        """What the render of the map at the job's pose (``index_rows``: its index map, rows of the
+        map now) shows of the targets, from one pass over the labelled surfels: per target the
+        fraction of its labelled surfels that are front-most there (which targets the frame should
+        show: the visibility confirmation), and the HxW target id of each pixel for the
+        association through surfels (None when ``targets.surfel_match_min_share`` > 1). Taken on
+        the loop's thread when the job is submitted, since the worker must not read the map while
+        the loop changes it."""
+        state = label_state(self.slam.map)
+        min_p = self.config.segmentation.min_probability
+        inst = labelled_instances(state, min_p)
+        fractions = rendered_target_fractions(state, index_rows, min_p, instances=inst)
         if self.config.targets.surfel_match_min_share > 1:
-            return None
-        return rendered_instance_image(label_state(self.slam.map), index_rows, self.config.segmentation.min_probability)
+            return fractions, None
+        return fractions, rendered_instance_image(state, index_rows, min_p, instances=inst)
 
     def _observe(self, job: SemanticJob, fused: list[Box]) -> LabelFollowUp:
         """On the worker, after the target-map update: the moving targets' paths, and the label

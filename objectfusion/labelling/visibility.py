@@ -30,10 +30,12 @@ def labelled_instances(state: LabelState, min_probability: float) -> np.ndarray:
     return np.where(ok, inst, 0)
 
 
-def rendered_target_fractions(state: LabelState, index, min_probability: float = 0.5) -> dict[int, float]:
+def rendered_target_fractions(state: LabelState, index, min_probability: float = 0.5,
+                              instances: np.ndarray | None = None) -> dict[int, float]:
     """{target id: fraction of its labelled surfels that appear in the render} for every target
-    with labelled surfels. index: HxW surfel ids of the render (torch or numpy, -1 = none)."""
-    inst = labelled_instances(state, min_probability)
+    with labelled surfels. index: HxW surfel ids of the render (torch or numpy, -1 = none).
+    instances: :func:`labelled_instances` of ``state``, when the caller has it already."""
+    inst = labelled_instances(state, min_probability) if instances is None else instances
     if not (inst > 0).any():
         return {}
     idx = _np(index).reshape(-1)
@@ -47,11 +49,13 @@ def rendered_target_fractions(state: LabelState, index, min_probability: float =
     return {int(t): float(seen[t] / total[t]) for t in ids}
 
 
-def rendered_instance_image(state: LabelState, index, min_probability: float = 0.5) -> np.ndarray:
+def rendered_instance_image(state: LabelState, index, min_probability: float = 0.5,
+                            instances: np.ndarray | None = None) -> np.ndarray:
     """HxW int64: the target id of the labelled surfel each pixel of the render shows (0 where it
     shows none, an unlabelled surfel or background). index: HxW surfel rows of the render (torch or
-    numpy, -1 = none). One gather."""
-    inst = labelled_instances(state, min_probability)
+    numpy, -1 = none). instances: :func:`labelled_instances` of ``state``, when the caller has it
+    already. One gather."""
+    inst = labelled_instances(state, min_probability) if instances is None else instances
     idx = _np(index)
     ok = (idx >= 0) & (idx < len(inst))
     return np.where(ok, inst[np.where(ok, idx, 0)], 0) if len(inst) else np.zeros(idx.shape, dtype=np.int64)
