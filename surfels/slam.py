@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from functools import partial
 from itertools import islice
 
 import cv2
@@ -365,9 +366,11 @@ class SurfelSLAM:
                 if cfg.fusion.free_space_stable_frames > 0:
                     extra = stable_free_space_mask(self.map, self.fuse_intrinsics, meas, pose, now, cfg.fusion, cfg.map,
                                                    cfg.fusion.free_space_stable_frames, dyn)
-                follow = self._closer.follow_map if self._closer is not None and self._closer.pending else None
+                # A closure's pending displacements follow the removal's row map.
+                closer = self._closer if self._closer is not None and self._closer.pending else None
+                on_remap = None if closer is None else partial(closer.follow_map, self.map)
                 stats["removed"] = clean_map(self.map, now, cfg.map, cfg.fusion, meas, fstats["index"], pose, extra,
-                                             on_remap=None if follow is None else (lambda remap: follow(self.map, remap)))
+                                             on_remap=on_remap)
                 stats["ms_clean"] = (time.perf_counter() - t) * 1e3
             if self._closer is not None and self._closer.pending:
                 self._closer.follow_map(self.map)  # rows fusion appended after the closure
